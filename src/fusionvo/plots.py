@@ -1,0 +1,112 @@
+"""Odometry plots (PNG, matplotlib's Agg canvas; no pyplot state, safe in workers and tests).
+
+- :func:`plot_trajectories`: top-down x-z paths, ground truth against one or several methods (paper Fig. 4).
+- :func:`plot_segment_errors`: t_rel and r_rel against sub-sequence length.
+- :func:`plot_rpe_along_sequence`: relative translation error of consecutive frames along the
+  sequence (paper Fig. 3).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+__all__ = ["plot_rpe_along_sequence", "plot_segment_errors", "plot_trajectories"]
+
+_DPI = 110
+
+
+def _save(fig: Figure, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    FigureCanvasAgg(fig)
+    fig.savefig(path, dpi=_DPI, bbox_inches="tight")
+    return path
+
+
+def plot_trajectories(
+    gt: np.ndarray, methods: Mapping[str, np.ndarray], path: str | Path, title: str = ""
+) -> Path:
+    """Top-down view (x right, z forward) of the ground truth and each method's path.
+
+    Args:
+        gt: ``(M, 4, 4)`` ground-truth camera-to-world poses.
+        methods: ``{name: (N, 4, 4) poses}`` in the ground truth's frame (i.e. aligned).
+        path: output PNG.
+        title: figure title (e.g. ``"Sequence 09"``).
+
+    Returns:
+        The PNG path.
+    """
+    fig = Figure(figsize=(6, 6))
+    ax = fig.add_subplot()
+    ax.plot(gt[:, 0, 3], gt[:, 2, 3], color="black", linestyle="--", linewidth=1.5, label="Ground truth")
+    ax.plot(gt[0, 0, 3], gt[0, 2, 3], "ko", markersize=5, label="Start")
+    for name, poses in methods.items():
+        ax.plot(poses[:, 0, 3], poses[:, 2, 3], linewidth=1.2, label=name)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("z (m)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    return _save(fig, path)
+
+
+def plot_segment_errors(
+    per_length: Mapping[str, Mapping[int, tuple[float, float]]], path: str | Path, title: str = ""
+) -> Path:
+    """Translation (%) and rotation (deg / 100 m) error against sub-sequence length, per method.
+
+    Args:
+        per_length: ``{name: {length m: (t_rel %, r_rel deg/100m)}}`` (``OdometryResult.per_length``).
+        path: output PNG.
+        title: figure title.
+
+    Returns:
+        The PNG path.
+    """
+    fig = Figure(figsize=(10, 4))
+    ax_t, ax_r = fig.subplots(1, 2)
+    for name, errors in per_length.items():
+        lengths = sorted(errors)
+        ax_t.plot(lengths, [errors[n][0] for n in lengths], "s-", label=name)
+        ax_r.plot(lengths, [errors[n][1] for n in lengths], "s-", label=name)
+    ax_t.set_ylabel("Translation error (%)")
+    ax_r.set_ylabel("Rotation error (deg / 100 m)")
+    for ax in (ax_t, ax_r):
+        ax.set_xlabel("Path length (m)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_rpe_along_sequence(
+    errors: Mapping[str, tuple[np.ndarray, np.ndarray]], path: str | Path, title: str = ""
+) -> Path:
+    """Relative translation error of consecutive frames against the frame index, per method.
+
+    Args:
+        errors: ``{name: (frame_ids (K,), translation error (K,) m)}``
+            (``OdometryResult.rpe_frame_ids``, ``.rpe_trans_per_frame``).
+        path: output PNG.
+        title: figure title.
+
+    Returns:
+        The PNG path.
+    """
+    fig = Figure(figsize=(10, 3.5))
+    ax = fig.add_subplot()
+    for name, (frames, trans) in errors.items():
+        ax.plot(frames, trans, linewidth=0.8, label=name)
+    ax.set_xlabel("Frame")
+    ax.set_ylabel("Relative translation error (m)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
