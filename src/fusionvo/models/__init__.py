@@ -1,0 +1,42 @@
+"""Networks: the ResNet-18 trunk, the Monodepth2 depth net and the six pose nets."""
+
+from fusionvo.models.depth import DepthNet, DepthOutput, disp_to_depth
+from fusionvo.models.pose import (
+    POSE_NETS,
+    DepthPose,
+    EarlyFusionPose,
+    LateFusionPose,
+    MiddleFusionPose,
+    MultiLayerFusionPose,
+    PoseNet,
+    PoseRegressor,
+    RgbPose,
+    build_pose_net,
+    pose_net_kwargs,
+)
+from fusionvo.models.precision import module_precision, set_precision, tune_cpu_allocator
+from fusionvo.models.resnet import ChannelExchange, ExchangeSpec, ResNetTrunk, load_torchvision_resnet18
+
+__all__ = [
+    "POSE_NETS",
+    "ChannelExchange",
+    "DepthNet",
+    "DepthOutput",
+    "DepthPose",
+    "EarlyFusionPose",
+    "ExchangeSpec",
+    "LateFusionPose",
+    "MiddleFusionPose",
+    "MultiLayerFusionPose",
+    "PoseNet",
+    "PoseRegressor",
+    "ResNetTrunk",
+    "RgbPose",
+    "build_pose_net",
+    "disp_to_depth",
+    "load_torchvision_resnet18",
+    "module_precision",
+    "pose_net_kwargs",
+    "set_precision",
+    "tune_cpu_allocator",
+]

@@ -1,0 +1,35 @@
+# Checkpoints go to <run_dir>/checkpoints/{best,last}.ckpt.
+model_checkpoint:
+  # the model selected on validation: lowest average t_rel over the validation sequences
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${paths.output_dir}/checkpoints
+  filename: best
+  monitor: val/t_rel_avg
+  mode: min
+  save_top_k: 1
+  save_last: false
+  auto_insert_metric_name: false
+  enable_version_counter: false
+  save_on_train_epoch_end: false
+last_checkpoint:
+  # the resume point (ckpt_path=<run_dir>/checkpoints/last.ckpt): every N optimiser steps, so a
+  # run killed mid-epoch loses at most N steps, and once more when training ends
+  _target_: fusionvo.callbacks.LastCheckpoint
+  dirpath: ${paths.output_dir}/checkpoints
+  every_n_train_steps: 100
+rng_state:
+  # torch / numpy / python RNG states saved in every checkpoint and restored on resume
+  _target_: fusionvo.callbacks.RNGStateCallback
+nonfinite_guard:
+  # a non-finite loss skips its step (logged as train/skipped_steps); this many in a row stop the run
+  _target_: fusionvo.callbacks.NonFiniteLossGuard
+  max_nonfinite_steps: 10
+lr_monitor:
+  _target_: lightning.pytorch.callbacks.LearningRateMonitor
+  logging_interval: step
+progress_bar:
+  _target_: lightning.pytorch.callbacks.RichProgressBar
+  refresh_rate: 1
+model_summary:
+  _target_: lightning.pytorch.callbacks.RichModelSummary
+  max_depth: 1

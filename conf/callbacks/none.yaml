@@ -1,0 +1,1 @@
+# No callbacks at all (no checkpoints, no test on best): for throughput measurements.

@@ -1,0 +1,17 @@
+# @package _global_
+# The fusion study (the paper's Table I): every fusion variant, same data, same seed, as one
+# multirun (no -m needed). Add seeds with seed=0,1,2; then `python -m fusionvo.report <sweep dir>`.
+#   python -m fusionvo.train experiment=fusion_study            # CPU, embedded synthetic set
+#   python -m fusionvo.train experiment=fusion_study seed=0,1,2 hydra/launcher=slurm trainer=gpu
+# On KITTI with the paper's settings: python -m fusionvo.train -m experiment=paper_kitti \
+#   fusion=rgb,depth,early,late,middle,mlf
+defaults:
+  - synthetic_quick
+
+experiment_name: fusion_study
+
+hydra:
+  mode: MULTIRUN
+  sweeper:
+    params:
+      fusion: rgb,depth,early,late,middle,mlf

@@ -1,0 +1,13 @@
+# Depth only: one ResNet-18 on the predicted disparity pair (the paper's "Depth" row).
+name: depth
+lambda_reg: 0.0
+pose_net:
+  _target_: fusionvo.models.build_pose_net
+  name: ${fusion.name}
+  height: ${data.height}
+  width: ${data.width}
+  rotation: axisangle
+  output_scale: 0.01
+  depth_channels: 1        # 3 = disparity replicated to 3 channels, as the authors do
+  pretrained: null
+  normalize_rgb: true

@@ -1,0 +1,13 @@
+# Late fusion: two encoder+regressor nets, their pose vectors mixed by learned softmax weights.
+name: late
+lambda_reg: 0.0
+pose_net:
+  _target_: fusionvo.models.build_pose_net
+  name: ${fusion.name}
+  height: ${data.height}
+  width: ${data.width}
+  rotation: axisangle
+  output_scale: 0.01
+  depth_channels: 1
+  pretrained: null
+  normalize_rgb: true

@@ -1,0 +1,13 @@
+# Middle fusion: two encoders, features fused by a learned soft (sigmoid) mask, one regressor.
+name: middle
+lambda_reg: 0.0
+pose_net:
+  _target_: fusionvo.models.build_pose_net
+  name: ${fusion.name}
+  height: ${data.height}
+  width: ${data.width}
+  rotation: axisangle
+  output_scale: 0.01
+  depth_channels: 1
+  pretrained: null
+  normalize_rgb: true

@@ -1,0 +1,17 @@
+# MLF-VO: two streams sharing every conv/linear weight, private BN per stream, channel exchange
+# after the second BN of each residual block (|γ| < threshold -> take the other stream's channel).
+name: mlf
+# λ3 of L = Lp + λ1 Lgc + λ2 Ls + λ3 Lr (the paper: 2e-5); α is model.loss.alpha
+lambda_reg: 2.0e-5
+pose_net:
+  _target_: fusionvo.models.build_pose_net
+  name: ${fusion.name}
+  height: ${data.height}
+  width: ${data.width}
+  rotation: axisangle
+  output_scale: 0.01
+  depth_channels: 1
+  pretrained: null
+  normalize_rgb: true
+  threshold: 0.02          # the paper's CE threshold on |γ|
+  exchange: paper          # first half of the channels exchangeable for RGB, second half for depth

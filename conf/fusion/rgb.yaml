@@ -1,0 +1,14 @@
+# RGB only: one ResNet-18 on the 6-channel RGB pair (the paper's "RGB" row).
+name: rgb
+# λ3 of the channel-exchange regulariser: only the mlf net has exchangeable BN scales.
+lambda_reg: 0.0
+pose_net:
+  _target_: fusionvo.models.build_pose_net
+  name: ${fusion.name}
+  height: ${data.height}
+  width: ${data.width}
+  rotation: axisangle      # or euler (the authors' release)
+  output_scale: 0.01
+  depth_channels: 1
+  pretrained: null         # local torchvision resnet18 .pth, never downloaded
+  normalize_rgb: true      # (x - 0.45) / 0.225; the authors feed [0, 1]

@@ -1,0 +1,5 @@
+# Every dashboard at once.
+defaults:
+  - csv
+  - tensorboard
+  - wandb

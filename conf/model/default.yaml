@@ -1,0 +1,34 @@
+# The depth net, the loss and the optimiser shared by every fusion (the pose net is in fusion/).
+depth_net:
+  _target_: fusionvo.models.DepthNet
+  pretrained: null         # local torchvision resnet18 .pth, never downloaded
+loss:
+  _target_: fusionvo.losses.SelfSupervisedLoss
+  ssim_weight: 0.85
+  lambda_gc: 1.0e-2        # λ1 geometric consistency
+  lambda_smooth: 1.0e-3    # λ2 edge-aware smoothness
+  lambda_reg: ${fusion.lambda_reg}   # λ3 channel-exchange regulariser (mlf only)
+  alpha: 0.1               # α of the regulariser
+  num_scales: 4
+  automask: true
+optimizer:
+  _target_: torch.optim.Adam
+  _partial_: true
+  lr: 1.0e-4
+# The paper: 1e-4 for 20 of 40 epochs, then 5e-5.
+scheduler:
+  _target_: torch.optim.lr_scheduler.MultiStepLR
+  _partial_: true
+  milestones: [20]
+  gamma: 0.5
+# epoch: milestones count epochs; step: they count optimiser steps (short CPU runs)
+scheduler_interval: epoch
+# Feed the pose net detached disparities (no pose-loss gradient into the depth net through its
+# input). The paper does not detach.
+detach_pose_disp: false
+min_depth: 0.1
+max_depth: 100.0
+# Images (input, disparity, warped source, auto-mask) every N training steps, and at most this
+# many validation batches' disparities per validation run.
+log_images_every_n_steps: 250
+num_log_images: 2

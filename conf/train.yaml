@@ -1,0 +1,40 @@
+# fusionvo.train: self-supervised depth + ego-motion training (MLF-VO and its fusion study).
+#   python -m fusionvo.train                          # mlf on the embedded synthetic set
+#   python -m fusionvo.train fusion=rgb logger=many   # another fusion, all dashboards
+#   python -m fusionvo.train experiment=paper_kitti data.root=/data/kitti_odometry
+#   python -m fusionvo.train -m fusion=rgb,mlf seed=0,1,2
+# Every group mirrors a piece of src/fusionvo (fusion -> models.pose, model -> depth net + loss +
+# optimiser, data -> data.datamodule); `experiment` and `hparams_search` override them last.
+defaults:
+  - _self_
+  - data: synthetic
+  - fusion: mlf
+  - model: default
+  - trainer: default
+  - logger: csv
+  - callbacks: default
+  - paths: default
+  - hydra: default
+  - experiment: null
+  - hparams_search: null
+
+task_name: train
+# Name of the study this run belongs to: the wandb group and the "experiment" field of metrics.json.
+experiment_name: default
+tags: []
+
+seed: 0
+# Resume a run exactly (weights, optimiser, scheduler, loop position, RNG): a path to a Lightning
+# checkpoint, e.g. <run_dir>/checkpoints/last.ckpt.
+ckpt_path: null
+# train=false + ckpt_path=...: only the test stage on that checkpoint.
+train: true
+# After fit: test on the test sequences with checkpoints/best.ckpt (last.ckpt without validation)
+# and write trajectories/, plots/ and metrics.json into the run directory.
+test: true
+# Testing/debugging aid: force the training loss of these global steps to NaN (exercises the
+# non-finite guard). Empty in every real run.
+debug_nan_steps: []
+# What the task function returns to a sweeper (optuna minimises it): this key of the best
+# validation average (t_rel: KITTI translational error, %); without validation the test average.
+optimized_metric: t_rel

@@ -1,0 +1,157 @@
+"""Portable model checkpoints: the two nets' weights plus the kwargs that rebuild them.
+
+A fusionvo checkpoint is a dict (a Lightning checkpoint written by the training system, or the plain
+dict :func:`save_model_checkpoint` writes) with
+
+* ``state_dict``: keys ``depth_net.*`` and ``pose_net.*`` (other prefixes, e.g. ``loss.``, are ignored);
+* ``fusionvo``: ``{"pose_net": {"name": ..., **kwargs}, "depth_net": {...}, "image_size": [H, W],
+  "min_depth": 0.1, "max_depth": 100.0, ...}`` (plain Python types only).
+
+Loading needs neither Lightning nor the training code.
+"""
+
+from __future__ import annotations
+
+import pickle
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.nn as nn
+
+from fusionvo.models import POSE_NETS, DepthNet, PoseNet, build_pose_net, pose_net_kwargs
+
+META_KEY = "fusionvo"
+NET_PREFIXES = ("depth_net.", "pose_net.")
+
+
+def _plain(value: Any, where: str) -> Any:
+    """Recursively turn mappings/sequences (e.g. OmegaConf containers) into dict/list of plain values."""
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v, f"{where}.{k}") for k, v in value.items()}
+    if isinstance(value, Sequence) and not isinstance(value, str | bytes):
+        return [_plain(v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if isinstance(value, Path):
+        return str(value)
+    if value is None or isinstance(value, bool | int | float | str):
+        return value
+    raise ValueError(f"checkpoint meta {where} must be a plain value, got {type(value).__name__}: {value!r}")
+
+
+def build_checkpoint_meta(
+    pose_name: str,
+    pose_kwargs: Mapping[str, Any],
+    depth_kwargs: Mapping[str, Any] | None = None,
+    image_size: Sequence[int] | None = None,
+    min_depth: float = 0.1,
+    max_depth: float = 100.0,
+    **extra: Any,
+) -> dict[str, Any]:
+    """The ``fusionvo`` entry of a checkpoint.
+
+    ``pose_kwargs`` may omit ``height``/``width`` (taken from ``image_size``); if both are given they must
+    agree. ``pretrained`` paths are dropped: the weights come from the checkpoint itself. ``extra``
+    entries (e.g. ``source=...``) are stored as they are (plain values only).
+    """
+    if pose_name not in POSE_NETS:
+        raise ValueError(f"unknown pose net {pose_name!r}; valid names: {', '.join(POSE_NETS)}")
+    pose = _plain(dict(pose_kwargs), "pose_net")
+    depth = _plain(dict(depth_kwargs or {}), "depth_net")
+    pose.pop("name", None)
+    pose.pop("pretrained", None)
+    depth.pop("pretrained", None)
+    if image_size is None:
+        if "height" not in pose or "width" not in pose:
+            raise ValueError("build_checkpoint_meta needs image_size or pose_kwargs height and width")
+        image_size = (pose["height"], pose["width"])
+    size = [int(s) for s in image_size]
+    if len(size) != 2:
+        raise ValueError(f"image_size must be [H, W], got {list(image_size)}")
+    for key, value in zip(("height", "width"), size):
+        if pose.setdefault(key, value) != value:
+            raise ValueError(f"pose_kwargs {key}={pose[key]} disagrees with image_size {size}")
+    for key in pose:
+        if key not in pose_net_kwargs(pose_name):
+            raise ValueError(f"pose net {pose_name!r} has no option {key!r}")
+    return {
+        "pose_net": {"name": pose_name, **pose},
+        "depth_net": depth,
+        "image_size": size,
+        "min_depth": float(min_depth),
+        "max_depth": float(max_depth),
+        **_plain(extra, "extra"),
+    }
+
+
+def _prefixed_state(prefix: str, net: nn.Module) -> dict[str, torch.Tensor]:
+    return {f"{prefix}{k}": v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
+
+
+def save_model_checkpoint(path: str | Path, depth_net: DepthNet, pose_net: PoseNet, meta: Mapping[str, Any]) -> Path:
+    """Write ``{"state_dict": {depth_net.*, pose_net.*}, "fusionvo": meta}`` to ``path``."""
+    meta = _plain(dict(meta), "meta")
+    for key in ("pose_net", "depth_net", "image_size"):
+        if key not in meta:
+            raise ValueError(f"checkpoint meta lacks {key!r}; build it with build_checkpoint_meta")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    state = {**_prefixed_state("depth_net.", depth_net), **_prefixed_state("pose_net.", pose_net)}
+    torch.save({"state_dict": state, META_KEY: meta}, path)
+    return path
+
+
+def _read(path: Path, map_location: str | torch.device) -> Any:
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError:
+        # Lightning checkpoints may carry OmegaConf hyper-parameters, which the safe loader refuses.
+        return torch.load(path, map_location=map_location, weights_only=False)
+
+
+def load_state_strict(net: nn.Module, state: Mapping[str, torch.Tensor], where: str) -> None:
+    """``net.load_state_dict(state)`` with one clear error naming the first missing/unexpected/mis-shaped key."""
+    own = net.state_dict()
+    for key in own:
+        if key not in state:
+            raise ValueError(f"{where}: missing key {key!r} for {type(net).__name__}")
+    for key, value in state.items():
+        if key not in own:
+            raise ValueError(f"{where}: unexpected key {key!r} for {type(net).__name__}")
+        if tuple(value.shape) != tuple(own[key].shape):
+            raise ValueError(
+                f"{where}: key {key!r} has shape {tuple(value.shape)}, expected {tuple(own[key].shape)}"
+            )
+    net.load_state_dict(state, strict=True)
+
+
+def load_model_checkpoint(
+    path: str | Path, map_location: str | torch.device = "cpu"
+) -> tuple[DepthNet, PoseNet, dict[str, Any]]:
+    """Rebuild ``(depth_net, pose_net, meta)`` from a fusionvo or Lightning checkpoint; nets in eval mode."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint not found: {path}")
+    checkpoint = _read(path, map_location)
+    if not isinstance(checkpoint, dict) or META_KEY not in checkpoint:
+        raise ValueError(
+            f"{path}: not a fusionvo checkpoint (expected a dict with a {META_KEY!r} entry holding the "
+            "net kwargs; write it with fusionvo.checkpoint.save_model_checkpoint or the training system)"
+        )
+    if "state_dict" not in checkpoint:
+        raise ValueError(f"{path}: checkpoint has no 'state_dict' entry")
+    meta = checkpoint[META_KEY]
+    for key in ("pose_net", "depth_net"):
+        if not isinstance(meta.get(key), dict):
+            raise ValueError(f"{path}: checkpoint['{META_KEY}'] lacks a {key!r} dict")
+    pose_kwargs = dict(meta["pose_net"])
+    pose_name = pose_kwargs.pop("name", None)
+    if pose_name is None:
+        raise ValueError(f"{path}: checkpoint['{META_KEY}']['pose_net'] lacks 'name'")
+    depth_net = DepthNet(**meta["depth_net"])
+    pose_net = build_pose_net(pose_name, **pose_kwargs)
+    state = checkpoint["state_dict"]
+    for prefix, net in zip(NET_PREFIXES, (depth_net, pose_net)):
+        own = {k[len(prefix) :]: v for k, v in state.items() if k.startswith(prefix)}
+        load_state_strict(net, own, f"{path} ({prefix[:-1]})")
+    return depth_net.eval(), pose_net.eval(), dict(meta)

@@ -1,0 +1,412 @@
+"""The LightningModule: depth net + pose net (one per fusion) trained with the self-supervised loss.
+
+Training (per snippet t−1, t, t+1): one depth-net call over the 3 augmented frames, one pose-net call
+for both sources (stacked on the batch), poses ``T_t→t−1`` and ``T_t→t+1``, then
+:class:`fusionvo.losses.SelfSupervisedLoss` against the un-augmented frames. Validation and test run
+odometry over whole sequences: for each pair (t, t+1) the pose net gives ``T_t→t+1`` and
+``M_t = T^-1`` goes into :class:`fusionvo.metrics.OdometryMetric`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import tempfile
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import cv2
+import lightning.pytorch as pl
+import numpy as np
+import torch
+from torch import nn
+
+from fusionvo import plots
+from fusionvo.geometry import invert_transform, pose_vec_to_mat
+from fusionvo.losses import LossOutput, SelfSupervisedLoss
+from fusionvo.metrics import DepthMetric, OdometryMetric
+from fusionvo.trajectory import invert_affine, save_kitti_poses
+from fusionvo.utils.media import colorize_disparity, log_images, to_uint8_image
+
+log = logging.getLogger(__name__)
+
+OptimizerFactory = Callable[[Iterable[nn.Parameter]], torch.optim.Optimizer]
+SchedulerFactory = Callable[[torch.optim.Optimizer], Any]
+
+ODOMETRY_KEYS = ("t_rel", "r_rel", "ate_rmse", "rpe_trans", "rpe_rot")
+
+
+def disp_to_depth(disp: torch.Tensor, min_depth: float, max_depth: float) -> torch.Tensor:
+    """Sigmoid disparity ``(B, 1, H, W)`` → depth in the net's units (Monodepth2's scaling)."""
+    min_disp, max_disp = 1.0 / max_depth, 1.0 / min_depth
+    return 1.0 / (min_disp + (max_disp - min_disp) * disp)
+
+
+class FusionVOSystem(pl.LightningModule):
+    """Self-supervised depth and ego-motion learning for one fusion variant.
+
+    Args:
+        depth_net: ``fusionvo.models.DepthNet``-like: ``forward(img (B,3,H,W)) -> DepthOutput``.
+        pose_net: a ``fusionvo.models`` pose net: ``forward(rgb_t, rgb_s, disp_t, disp_s) -> (B, 6)``.
+        loss: the self-supervised loss.
+        optimizer: ``params -> Optimizer`` (a Hydra ``_partial_``).
+        scheduler: ``Optimizer -> LRScheduler`` or None.
+        scheduler_interval: ``epoch`` or ``step`` (what the scheduler's milestones count).
+        detach_pose_disp: feed the pose net detached disparities (the paper does not).
+        fusion: the pose net's registry name (``mlf`` also logs channel-exchange fractions).
+        checkpoint_meta: ``fusionvo.checkpoint`` meta stored as ``checkpoint["fusionvo"]`` so the
+            nets can be rebuilt without Hydra (``fusionvo.checkpoint.load_model_checkpoint``).
+        run_dir: where the test stage writes ``trajectories/`` and ``plots/`` (None: nowhere).
+        min_depth, max_depth: disparity → depth range.
+        alignment: trajectory alignment of the odometry metrics (``7dof`` monocular protocol).
+        log_images_every_n_steps: training images every N steps (0: never).
+        num_log_images: samples per logged image panel.
+        force_nan_steps: global steps whose loss is replaced by NaN (tests of the non-finite guard).
+    """
+
+    def __init__(
+        self,
+        depth_net: nn.Module,
+        pose_net: nn.Module,
+        loss: SelfSupervisedLoss,
+        optimizer: OptimizerFactory,
+        scheduler: SchedulerFactory | None = None,
+        scheduler_interval: str = "epoch",
+        detach_pose_disp: bool = False,
+        fusion: str = "mlf",
+        checkpoint_meta: dict[str, Any] | None = None,
+        run_dir: str | Path | None = None,
+        min_depth: float = 0.1,
+        max_depth: float = 100.0,
+        alignment: str = "7dof",
+        log_images_every_n_steps: int = 250,
+        num_log_images: int = 2,
+        force_nan_steps: Sequence[int] = (),
+    ) -> None:
+        super().__init__()
+        if scheduler_interval not in ("epoch", "step"):
+            raise ValueError(f"model.scheduler_interval must be 'epoch' or 'step', got {scheduler_interval!r}")
+        self.save_hyperparameters(ignore=["depth_net", "pose_net", "loss", "optimizer", "scheduler"])
+        self.depth_net = depth_net
+        self.pose_net = pose_net
+        self.loss = loss
+        self.optimizer_factory = optimizer
+        self.scheduler_factory = scheduler
+        self.checkpoint_meta = checkpoint_meta
+        self.run_dir = Path(run_dir) if run_dir is not None else None
+        self.force_nan_steps = {int(s) for s in force_nan_steps}
+        self.val_odometry: OdometryMetric | None = None
+        self.test_odometry: OdometryMetric | None = None
+        self.val_depth: DepthMetric | None = None
+        self.test_depth: DepthMetric | None = None
+        self.best_val: dict[str, Any] | None = None
+        self.test_results: dict[str, dict[str, float]] | None = None
+        self.test_depth_results: dict[str, float] | None = None
+
+    # ------------------------------------------------------------------ nets
+
+    @property
+    def rotation(self) -> str:
+        return getattr(self.pose_net, "rotation", "axisangle")
+
+    def predict_disparities(self, frames: torch.Tensor) -> list[torch.Tensor]:
+        """Disparities of every frame of a clip in ONE depth-net call.
+
+        Args:
+            frames: ``(B, F, 3, H, W)``.
+
+        Returns:
+            per scale ``(B, F, 1, H/2^s, W/2^s)``.
+        """
+        b, f = frames.shape[:2]
+        output = self.depth_net(frames.flatten(0, 1))
+        return [disp.unflatten(0, (b, f)) for disp in output.disp]
+
+    def predict_poses(
+        self,
+        rgb_target: torch.Tensor,
+        rgb_sources: Sequence[torch.Tensor],
+        disp_target: torch.Tensor,
+        disp_sources: Sequence[torch.Tensor],
+    ) -> list[torch.Tensor]:
+        """``T_target→source`` for every source in ONE pose-net call (sources stacked on the batch).
+
+        Args:
+            rgb_target: ``(B, 3, H, W)``; rgb_sources: S × ``(B, 3, H, W)``.
+            disp_target: ``(B, 1, H, W)``; disp_sources: S × ``(B, 1, H, W)``.
+
+        Returns:
+            S × ``(B, 4, 4)`` float32 transforms.
+        """
+        num_sources = len(rgb_sources)
+        vec = self.pose_net(
+            rgb_target.repeat(num_sources, 1, 1, 1),
+            torch.cat(list(rgb_sources)),
+            disp_target.repeat(num_sources, 1, 1, 1),
+            torch.cat(list(disp_sources)),
+        )
+        transforms = pose_vec_to_mat(vec.float(), self.rotation)
+        return list(transforms.chunk(num_sources))
+
+    def forward(self, frames: torch.Tensor) -> torch.Tensor:
+        """Relative motion ``M_t = T_t→t+1^-1`` ``(B, 4, 4)`` of pairs ``frames (B, 2, 3, H, W)``."""
+        disps = self.predict_disparities(frames)[0]
+        (T,) = self.predict_poses(frames[:, 0], [frames[:, 1]], disps[:, 0], [disps[:, 1]])
+        return invert_transform(T)
+
+    # -------------------------------------------------------------- training
+
+    def training_step(self, batch: dict[str, Any], batch_idx: int) -> torch.Tensor | dict[str, Any] | None:
+        frames, frames_aug = batch["frames"], batch["frames_aug"]  # (B, 3, 3, H, W): t−1, t, t+1
+        b = frames.shape[0]
+        disps = self.predict_disparities(frames_aug)
+        pose_disp = disps[0].detach() if self.hparams.detach_pose_disp else disps[0]
+        poses = self.predict_poses(
+            frames_aug[:, 1], [frames_aug[:, 0], frames_aug[:, 2]], pose_disp[:, 1], [pose_disp[:, 0], pose_disp[:, 2]]
+        )
+        pyramid = batch.get("pyramid")
+        out: LossOutput = self.loss(
+            target=frames[:, 1],
+            sources=[frames[:, 0], frames[:, 2]],
+            target_disps=[d[:, 1] for d in disps],
+            source_disps=[[d[:, 0] for d in disps], [d[:, 2] for d in disps]],
+            poses=poses,
+            K=batch["K"],
+            target_pyramid=[level[:, 1] for level in pyramid] if pyramid is not None else None,
+            bn_scales=self.pose_net.exchangeable_bn_scales(),
+        )
+        total = out.total
+        if self.global_step in self.force_nan_steps:
+            total = total * float("nan")
+        if not self._all_ranks_finite(total):
+            return self._skip_step()
+        terms = {
+            "train/loss": total,
+            "train/photometric": out.photometric,
+            "train/geometric": out.geometric,
+            "train/smoothness": out.smoothness,
+            "train/regulariser": out.regulariser,
+        }
+        self.log_dict({k: v.detach() for k, v in terms.items()}, on_step=True, on_epoch=True, batch_size=b)
+        self.log("loss", total.detach(), prog_bar=True, logger=False, batch_size=b)
+        every = self.hparams.log_images_every_n_steps if self._trainer is not None else 0
+        if every and self.global_step % every == 0:
+            self._log_training_images(frames_aug, disps[0], out)
+            self._log_exchange_fractions()
+        return total
+
+    def _all_ranks_finite(self, total: torch.Tensor) -> bool:
+        finite = torch.isfinite(total.detach()).float()
+        if self.trainer.world_size > 1:  # every rank must take the same branch (DDP all-reduces grads)
+            finite = self.all_gather(finite).min()
+        return bool(finite.item() > 0.5)
+
+    def _skip_step(self) -> dict[str, Any] | None:
+        """Skip this optimisation step: no backward, no update.
+
+        Single process: None (Lightning then skips backward; the optimiser finds no gradients and
+        leaves every weight and moment untouched). DDP does not allow None, so every rank returns a
+        zero loss with zero gradients (Adam's moments then decay by one step).
+        """
+        if self.trainer.world_size == 1:
+            return None
+        zero = sum(p.sum() * 0.0 for p in self.parameters() if p.requires_grad)
+        return {"loss": zero, "skipped": True}
+
+    def configure_optimizers(self) -> Any:
+        optimizer = self.optimizer_factory(self.parameters())
+        if self.scheduler_factory is None:
+            return optimizer
+        scheduler = self.scheduler_factory(optimizer)
+        return {
+            "optimizer": optimizer,
+            "lr_scheduler": {"scheduler": scheduler, "interval": self.hparams.scheduler_interval, "frequency": 1},
+        }
+
+    # ------------------------------------------------------- val/test setup
+
+    def setup(self, stage: str) -> None:
+        datamodule = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        if datamodule is None:
+            return
+        if stage in ("fit", "validate") and datamodule.sequences("val"):
+            self.val_odometry = self._odometry_metric(datamodule, "val")
+            self.val_depth = DepthMetric(max_depth=80.0).to(self.device)
+        if stage == "test":
+            self.test_odometry = self._odometry_metric(datamodule, "test")
+            self.test_depth = DepthMetric(max_depth=80.0).to(self.device)
+
+    def _odometry_metric(self, datamodule: Any, split: str) -> OdometryMetric:
+        sequences = list(datamodule.sequences(split))
+        gt = datamodule.gt_poses(split)
+        missing = [s for s in sequences if s not in gt]
+        if missing:
+            raise ValueError(
+                f"{split} sequences {missing} have no ground-truth poses (<root>/poses/NN.txt): "
+                f"odometry metrics need them"
+            )
+        metric = OdometryMetric(gt, alignment=self.hparams.alignment, sequences=sequences)
+        return metric.to(self.device)
+
+    def _eval_step(self, batch: dict[str, Any], odometry: OdometryMetric | None, depth: DepthMetric | None) -> Any:
+        frames = batch["frames"]  # (B, 2, 3, H, W): t, t+1
+        disps = self.predict_disparities(frames)
+        (T,) = self.predict_poses(frames[:, 0], [frames[:, 1]], disps[0][:, 0], [disps[0][:, 1]])
+        if odometry is not None:
+            odometry.update(batch["seq_id"], batch["index"], invert_transform(T))
+        if depth is not None and batch.get("depth_gt") is not None:
+            pred = disp_to_depth(disps[0][:, 0].float(), self.hparams.min_depth, self.hparams.max_depth)
+            depth.update(pred, batch["depth_gt"])
+        return disps
+
+    def validation_step(self, batch: dict[str, Any], batch_idx: int) -> None:
+        disps = self._eval_step(batch, self.val_odometry, self.val_depth)
+        if batch_idx == 0 and not self.trainer.sanity_checking:
+            k = min(self.hparams.num_log_images, batch["frames"].shape[0])
+            self._send_images(
+                {
+                    "val/input": _stack_rows([batch["frames"][i, 0] for i in range(k)]),
+                    "val/disparity": np.concatenate([colorize_disparity(disps[0][i, 0]) for i in range(k)]),
+                }
+            )
+
+    def test_step(self, batch: dict[str, Any], batch_idx: int) -> None:
+        self._eval_step(batch, self.test_odometry, self.test_depth)
+
+    def on_validation_epoch_end(self) -> None:
+        if self.val_odometry is None:
+            return
+        if self.trainer.sanity_checking:  # a few batches cannot make whole sequences
+            self.val_odometry.reset()
+            self.val_depth.reset()
+            return
+        results = self._compute_odometry(self.val_odometry, "val")
+        self._log_odometry("val", results)
+        self._log_depth("val", self.val_depth)
+        self._log_exchange_fractions()
+        self._log_trajectory_plots("val", self.val_odometry)
+        average = results["average"]
+        if self.best_val is None or average["t_rel"] < self.best_val["average"]["t_rel"]:
+            self.best_val = {
+                "average": dict(average),
+                "sequences": {k: dict(v) for k, v in results.items() if k != "average"},
+                "epoch": int(self.current_epoch),
+                "step": int(self.global_step),
+            }
+        self.val_odometry.reset()
+
+    def on_test_epoch_end(self) -> None:
+        if self.test_odometry is None:
+            return
+        results = self._compute_odometry(self.test_odometry, "test")
+        self.test_results = results
+        self._log_odometry("test", results)
+        self.test_depth_results = self._log_depth("test", self.test_depth)
+        if self.run_dir is not None and self.trainer.is_global_zero:
+            self._write_test_outputs(self.test_odometry)
+        self.test_odometry.reset()
+
+    def _compute_odometry(self, metric: OdometryMetric, split: str) -> dict[str, dict[str, float]]:
+        try:
+            return metric.compute()
+        except ValueError as err:
+            raise ValueError(
+                f"{split} odometry: {err} (validation/test must see every pair of every sequence: "
+                f"leave trainer.limit_{split}_batches unset)"
+            ) from err
+
+    def _log_odometry(self, split: str, results: dict[str, dict[str, float]]) -> None:
+        values: dict[str, float] = {}
+        for seq, metrics in results.items():
+            for key in ODOMETRY_KEYS:
+                name = f"{split}/{key}_avg" if seq == "average" else f"{split}/{key}/{seq}"
+                values[name] = float(metrics[key])
+        # identical on every rank (the metric gathered all ranks' pairs)
+        self.log_dict(values, sync_dist=True)
+
+    def _log_depth(self, split: str, metric: DepthMetric | None) -> dict[str, float] | None:
+        if metric is None or int(metric.count) == 0:
+            return None
+        results = {k: float(v) for k, v in metric.compute().items()}
+        self.log_dict({f"{split}/depth/{k}": v for k, v in results.items()}, sync_dist=True)
+        metric.reset()
+        return results
+
+    # -------------------------------------------------------------- media
+
+    def _send_images(self, images: dict[str, np.ndarray]) -> None:
+        if self._trainer is None or not self.trainer.is_global_zero or not self.trainer.loggers:
+            return
+        log_images(self.trainer.loggers, images, step=int(self.global_step))
+
+    def _log_training_images(self, frames_aug: torch.Tensor, disp: torch.Tensor, out: LossOutput) -> None:
+        if self._trainer is None or not self.trainer.is_global_zero:
+            return
+        k = min(self.hparams.num_log_images, frames_aug.shape[0])
+        self._send_images(
+            {
+                "train/input": _stack_rows([frames_aug[i, 1] for i in range(k)]),
+                "train/disparity": np.concatenate([colorize_disparity(disp[i, 1]) for i in range(k)]),
+                "train/warped_prev": _stack_rows([out.warped[0][i] for i in range(k)]),
+                "train/warped_next": _stack_rows([out.warped[1][i] for i in range(k)]),
+                "train/automask": _stack_rows([out.automask[i] for i in range(k)]),
+            }
+        )
+
+    def _log_exchange_fractions(self) -> None:
+        if self.hparams.fusion != "mlf" or not hasattr(self.pose_net, "exchange_fractions"):
+            return
+        fractions = self.pose_net.exchange_fractions()
+        if fractions:
+            self.log_dict({f"exchange/{name}": float(v) for name, v in fractions.items()})
+
+    def _log_trajectory_plots(self, split: str, metric: OdometryMetric) -> None:
+        if self._trainer is None or not self.trainer.is_global_zero or not self.trainer.loggers:
+            return
+        with tempfile.TemporaryDirectory() as tmp:
+            images = {}
+            for seq, result in metric.results.items():
+                path = plots.plot_trajectories(
+                    _rebased(metric.gt_poses[seq]), {self.hparams.fusion: result.aligned},
+                    Path(tmp) / f"{seq}.png", title=f"{split} sequence {seq}, step {self.global_step}",
+                )
+                images[f"{split}/trajectory/{seq}"] = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)
+        self._send_images(images)
+
+    def _write_test_outputs(self, metric: OdometryMetric) -> None:
+        """``trajectories/NN.txt`` (un-aligned, as predicted) and ``plots/*.png`` into the run dir."""
+        assert self.run_dir is not None
+        traj_dir, plot_dir = self.run_dir / "trajectories", self.run_dir / "plots"
+        name = self.hparams.fusion
+        for seq, trajectory in metric.trajectories.items():
+            save_kitti_poses(traj_dir / f"{seq}.txt", trajectory)
+            result = metric.results[seq]
+            gt = _rebased(metric.gt_poses[seq])
+            plots.plot_trajectories(gt, {name: result.aligned}, plot_dir / f"trajectory_{seq}.png",
+                                    title=f"Sequence {seq}")
+            if result.per_length:
+                plots.plot_segment_errors({name: result.per_length}, plot_dir / f"segment_errors_{seq}.png",
+                                          title=f"Sequence {seq}")
+            plots.plot_rpe_along_sequence({name: (result.rpe_frame_ids, result.rpe_trans_per_frame)},
+                                          plot_dir / f"rpe_{seq}.png", title=f"Sequence {seq}")
+
+    # ---------------------------------------------------------- checkpoints
+
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        if self.checkpoint_meta is not None:
+            checkpoint["fusionvo"] = self.checkpoint_meta
+        checkpoint["fusionvo_best_val"] = self.best_val
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        self.best_val = checkpoint.get("fusionvo_best_val")
+
+
+def _rebased(poses: np.ndarray) -> np.ndarray:
+    """Camera-to-world poses ``(N, 4, 4)`` expressed relative to the first one (as the metrics align)."""
+    return invert_affine(poses[0]) @ poses
+
+
+def _stack_rows(images: Sequence[torch.Tensor]) -> np.ndarray:
+    """Samples ``(C, H, W)`` in [0, 1] stacked vertically into one ``(k·H, W, 3)`` uint8 panel."""
+    return np.concatenate([to_uint8_image(img) for img in images])

@@ -1,0 +1,85 @@
+"""Files of a run directory that fusionvo.train writes besides Hydra's and the loggers' own.
+
+``metrics.json`` (schema in docs/architecture.md, "Run directory") and the constant-straight-motion
+baseline it carries for reference.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fusionvo.metrics import average_summaries, kitti_odometry_metrics
+from fusionvo.trajectory import chain_relative_poses, relative_poses
+
+METRICS_FILE = "metrics.json"
+
+
+def straight_motion_trajectory(gt: np.ndarray) -> np.ndarray:
+    """Constant straight motion with the ground truth's mean step length.
+
+    Args:
+        gt: ``(N, 4, 4)`` ground-truth camera-to-world poses.
+
+    Returns:
+        ``(N, 4, 4)``: every ``M_t`` a translation along +z (forward) by the mean per-frame distance.
+    """
+    if len(gt) < 2:
+        raise ValueError(f"a trajectory needs at least 2 poses for a baseline, got {len(gt)}")
+    step = float(np.linalg.norm(relative_poses(gt)[:, :3, 3], axis=1).mean())
+    motions = np.broadcast_to(np.eye(4), (len(gt) - 1, 4, 4)).copy()
+    motions[:, 2, 3] = step
+    return chain_relative_poses(motions)
+
+
+def straight_motion_baseline(gt_poses: Mapping[str, np.ndarray], alignment: str = "7dof") -> dict[str, dict]:
+    """The odometry metrics of :func:`straight_motion_trajectory` per sequence, plus their average.
+
+    Evaluated exactly like the predictions (same alignment), so a model that cannot beat it has
+    learnt no motion beyond the average speed.
+    """
+    if not gt_poses:
+        raise ValueError("straight_motion_baseline: no ground-truth sequences given")
+    results = {
+        seq: kitti_odometry_metrics(straight_motion_trajectory(gt), gt, alignment).summary()
+        for seq, gt in sorted(gt_poses.items())
+    }
+    results["average"] = average_summaries(list(results.values()))
+    return results
+
+
+def _json_safe(value: Any) -> Any:
+    """Floats that JSON cannot hold (NaN, Inf) become null; NumPy scalars become Python numbers."""
+    if isinstance(value, Mapping):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        return float(value) if math.isfinite(float(value)) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
+
+
+def write_metrics_json(run_dir: str | Path, payload: Mapping[str, Any]) -> Path:
+    """Write ``<run_dir>/metrics.json`` atomically (a killed job never leaves half a file)."""
+    path = Path(run_dir) / METRICS_FILE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(_json_safe(payload), indent=2, allow_nan=False) + "\n")
+    os.replace(tmp, path)
+    return path
+
+
+def read_metrics_json(run_dir: str | Path) -> dict[str, Any]:
+    """Read ``<run_dir>/metrics.json``."""
+    path = Path(run_dir) / METRICS_FILE
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no metrics.json in this run directory")
+    return json.loads(path.read_text())

@@ -1,0 +1,127 @@
+"""Shared fixtures: a tiny synthetic KITTI-layout dataset (generated once per session), composed
+training configs, and the command line of tiny ``python -m fusionvo.train`` runs.
+
+Other test files can use ``tiny_dataset`` (root of 3 train / 1 val / 1 test sequences of 12 frames
+at 64x192), ``tiny_train_overrides(root)`` and ``tiny_multirun`` (a finished 4-job multirun
+``fusion=rgb,mlf`` × ``debug_nan_steps=[],[0]``: for each fusion one job that trains and one that
+fails on a forced NaN; run once per session).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+CONF_DIR = REPO / "conf"
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+
+# Loggers and libraries that would reach the network or pollute $HOME stay local and quiet.
+os.environ.setdefault("WANDB_MODE", "offline")
+os.environ.setdefault("WANDB_SILENT", "true")
+os.environ.setdefault("WANDB_DIR", "/tmp")
+os.environ.setdefault("HYDRA_FULL_ERROR", "0")
+
+TINY_SIZE = (64, 192)
+
+
+def tiny_dataset_config():
+    """The generator settings of the session dataset (tiny, no hard cases, 1x supersampling)."""
+    from fusionvo.data.synthetic import SyntheticConfig
+
+    return SyntheticConfig(
+        height=TINY_SIZE[0], width=TINY_SIZE[1], num_train=3, num_val=1, num_test=1, frames=(12, 12),
+        seed=0, supersample=1, hard_cases=False, workers=1,
+    )
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Root of a tiny generated dataset: sequences 00-02 train, 03 val, 04 test, 12 frames each."""
+    from fusionvo.data.synthetic import generate_dataset
+
+    root = tmp_path_factory.mktemp("tiny_synthetic")
+    return Path(generate_dataset(tiny_dataset_config(), root, progress=False))
+
+
+def tiny_train_overrides(root: Path, batch_size: int = 2, max_steps: int = 2) -> list[str]:
+    """Overrides for a few-second CPU run of ``conf/train.yaml`` on :func:`tiny_dataset`."""
+    return [
+        "data.synthetic=null",
+        f"data.root={root}",
+        f"data.height={TINY_SIZE[0]}",
+        f"data.width={TINY_SIZE[1]}",
+        f"data.batch_size={batch_size}",
+        "data.eval_batch_size=4",
+        "data.num_workers=0",
+        "data.cache_images=true",
+        "trainer.accelerator=cpu",
+        "trainer.precision=bf16-mixed",
+        f"trainer.max_steps={max_steps}",
+        "trainer.max_epochs=-1",
+        "trainer.log_every_n_steps=1",
+        "trainer.enable_model_summary=false",
+        "logger.csv.flush_logs_every_n_steps=1",
+        "callbacks.progress_bar=null",
+        "callbacks.model_summary=null",
+        "callbacks.last_checkpoint.every_n_train_steps=2",
+        "model.log_images_every_n_steps=1",
+    ]
+
+
+def compose_train(overrides: Sequence[str], run_dir: Path | None = None):
+    """``conf/train.yaml`` composed with ``overrides`` the way ``@hydra.main`` would, for in-process use.
+
+    HydraConfig is set (``${hydra:...}`` resolves); ``paths.output_dir`` is ``run_dir`` when given.
+    """
+    from hydra import compose, initialize_config_dir
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import open_dict
+
+    extra = [f"paths.output_dir={run_dir}"] if run_dir is not None else []
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose("train", overrides=[*overrides, *extra], return_hydra_config=True)
+    HydraConfig.instance().set_config(cfg)
+    with open_dict(cfg):
+        del cfg.hydra
+    return cfg
+
+
+def run_train_cli(
+    args: Sequence[str], cwd: Path, timeout: float = 300, env: dict[str, str] | None = None
+) -> subprocess.CompletedProcess:
+    """``python -m fusionvo.train ARGS`` in ``cwd`` (captured output; never raises on failure)."""
+    full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
+    return subprocess.run(
+        [sys.executable, "-m", "fusionvo.train", *args], cwd=cwd, env=full_env,
+        capture_output=True, text=True, timeout=timeout,
+    )
+
+
+@pytest.fixture(scope="session")
+def tiny_multirun(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A finished multirun folder: jobs 0..3 = (rgb, ok), (rgb, NaN → failed), (mlf, ok), (mlf, failed).
+
+    The failing jobs have their loss forced to NaN at step 0 with ``max_nonfinite_steps=1``, so
+    they stop with the guard's error after one step. Layout: ``<dir>/<job_num>/{metrics.json,
+    .hydra/, trajectories/, plots/, checkpoints/, csv/}``.
+    """
+    base = tmp_path_factory.mktemp("multirun")
+    sweep_dir = base / "sweep"
+    args = [
+        "-m",
+        *tiny_train_overrides(tiny_dataset),
+        "fusion=rgb,mlf",
+        "debug_nan_steps=[],[0]",
+        "callbacks.nonfinite_guard.max_nonfinite_steps=1",
+        f"hydra.sweep.dir={sweep_dir}",
+    ]
+    result = run_train_cli(args, cwd=base, timeout=600)
+    if result.returncode != 0:
+        raise AssertionError(f"multirun failed ({result.returncode}):\n{result.stdout[-3000:]}\n{result.stderr[-3000:]}")
+    return sweep_dir

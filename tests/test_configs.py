@@ -1,0 +1,224 @@
+"""Every option of every config group composes, and its cheap parts instantiate."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+from conftest import CONF_DIR, TINY_SIZE, compose_train, tiny_train_overrides
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+from fusionvo.train import ConfigError, check_overrides, validate_config
+
+GROUPS = ("fusion", "model", "trainer", "logger", "callbacks", "paths", "experiment", "hparams_search", "data")
+FUSIONS = ("rgb", "depth", "early", "late", "middle", "mlf")
+
+
+def options(group: str) -> list[str]:
+    return sorted(p.stem for p in (CONF_DIR / group).glob("*.yaml"))
+
+
+def test_every_group_has_its_options() -> None:
+    assert set(FUSIONS) <= set(options("fusion"))
+    assert {"default", "cpu", "gpu", "ddp", "ddp_cpu"} <= set(options("trainer"))
+    assert {"csv", "tensorboard", "wandb", "many"} <= set(options("logger"))
+    assert {"paper_kitti", "fusion_study", "synthetic_quick"} <= set(options("experiment"))
+    assert "mlf_optuna" in options("hparams_search")
+    assert {"slurm", "local"} <= set(options("hydra/launcher"))
+
+
+@pytest.mark.parametrize("group", GROUPS)
+def test_every_option_composes_and_resolves(group: str, tmp_path: Path) -> None:
+    for option in options(group):
+        overrides = [f"{group}={option}"]
+        if group != "data" and group != "experiment":
+            overrides += ["data=kitti", f"data.root={tmp_path}"]
+        if option == "paper_kitti":
+            overrides += [f"data.root={tmp_path}"]
+        cfg = compose_train(overrides, run_dir=tmp_path)
+        container = OmegaConf.to_container(cfg, resolve=True)  # every interpolation resolves
+        assert container["paths"]["output_dir"] == str(tmp_path)
+        assert cfg.fusion.pose_net.height == cfg.data.height
+
+
+@pytest.mark.parametrize("fusion", FUSIONS)
+def test_fusion_configs_build_their_pose_net(fusion: str, tmp_path: Path) -> None:
+    cfg = compose_train([f"fusion={fusion}", "data=kitti", f"data.root={tmp_path}",
+                         f"data.height={TINY_SIZE[0]}", f"data.width={TINY_SIZE[1]}"], run_dir=tmp_path)
+    net = instantiate(cfg.fusion.pose_net)
+    assert type(net).name == fusion
+    assert net.rotation == "axisangle" and net.output_scale == pytest.approx(0.01)
+    h, w = TINY_SIZE
+    with torch.no_grad():
+        out = net.eval()(torch.rand(1, 3, h, w), torch.rand(1, 3, h, w), torch.rand(1, 1, h, w), torch.rand(1, 1, h, w))
+    assert out.shape == (1, 6)
+    # λ3 only where there are exchangeable BN scales
+    assert (cfg.model.loss.lambda_reg > 0) == (fusion == "mlf") == bool(net.exchangeable_bn_scales())
+
+
+def test_model_config_builds_depth_net_loss_and_optimiser(tmp_path: Path) -> None:
+    cfg = compose_train(["data=kitti", f"data.root={tmp_path}"], run_dir=tmp_path)
+    loss = instantiate(cfg.model.loss)
+    assert (loss.lambda_gc, loss.lambda_smooth, loss.lambda_reg, loss.alpha) == (1e-2, 1e-3, 2e-5, 0.1)
+    params = [torch.nn.Parameter(torch.zeros(2))]
+    optimizer = instantiate(cfg.model.optimizer)(params)
+    scheduler = instantiate(cfg.model.scheduler)(optimizer)
+    assert isinstance(optimizer, torch.optim.Adam) and optimizer.param_groups[0]["lr"] == pytest.approx(1e-4)
+    for _ in range(20):
+        optimizer.step()
+        scheduler.step()
+    assert optimizer.param_groups[0]["lr"] == pytest.approx(5e-5)  # dropped after epoch 20
+
+
+@pytest.mark.parametrize("trainer", ["default", "cpu", "gpu", "ddp", "ddp_cpu"])
+def test_trainer_configs_instantiate_on_cpu(trainer: str, tmp_path: Path) -> None:
+    overrides = [f"trainer={trainer}", "data=kitti", f"data.root={tmp_path}", "trainer.accelerator=cpu",
+                 "trainer.enable_progress_bar=false"]
+    if trainer == "ddp":
+        overrides.append("trainer.strategy.process_group_backend=gloo")
+    cfg = compose_train(overrides, run_dir=tmp_path)
+    built = instantiate(cfg.trainer, logger=False, callbacks=[])
+    assert built.max_epochs == cfg.trainer.max_epochs
+    assert built.num_devices == cfg.trainer.devices
+    if trainer.startswith("ddp"):
+        assert type(built.strategy).__name__ == "DDPStrategy"
+        assert built.strategy._process_group_backend == "gloo"
+
+
+@pytest.mark.parametrize("logger", ["csv", "tensorboard", "wandb", "many"])
+def test_logger_configs_instantiate_into_the_run_dir(logger: str, tmp_path: Path) -> None:
+    from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger, WandbLogger
+
+    cfg = compose_train([f"logger={logger}", "data=kitti", f"data.root={tmp_path}", "fusion=rgb", "seed=3",
+                         "experiment_name=study_x"], run_dir=tmp_path)
+    built = {key: instantiate(node) for key, node in cfg.logger.items()}
+    expected = {"csv": CSVLogger, "tensorboard": TensorBoardLogger, "wandb": WandbLogger}
+    assert set(built) == ({"csv", "tensorboard", "wandb"} if logger == "many" else {logger})
+    for key, obj in built.items():
+        assert isinstance(obj, expected[key])
+        assert Path(obj.save_dir) == tmp_path
+    if "wandb" in built:
+        wandb_cfg = cfg.logger.wandb
+        assert wandb_cfg.offline is True
+        assert (wandb_cfg.project, wandb_cfg.group, wandb_cfg.name) == ("fusionvo", "study_x", "rgb-seed3")
+
+
+def test_callbacks_config_instantiates(tmp_path: Path) -> None:
+    from lightning.pytorch.callbacks import ModelCheckpoint
+
+    from fusionvo.callbacks import LastCheckpoint, NonFiniteLossGuard, RNGStateCallback
+
+    cfg = compose_train(["data=kitti", f"data.root={tmp_path}"], run_dir=tmp_path)
+    built = {key: instantiate(node) for key, node in cfg.callbacks.items()}
+    best = built["model_checkpoint"]
+    assert isinstance(best, ModelCheckpoint) and best.monitor == "val/t_rel_avg" and best.mode == "min"
+    assert Path(best.dirpath) == tmp_path / "checkpoints" and best.filename == "best"
+    last = built["last_checkpoint"]
+    assert isinstance(last, LastCheckpoint) and last.filename == "last" and last._every_n_train_steps == 100
+    assert isinstance(built["nonfinite_guard"], NonFiniteLossGuard)
+    assert built["nonfinite_guard"].max_nonfinite_steps == 10
+    assert isinstance(built["rng_state"], RNGStateCallback)
+
+
+def test_datamodule_configs_instantiate_without_setup(tiny_dataset: Path, tmp_path: Path) -> None:
+    from fusionvo.data import KittiOdometryDataModule
+
+    kitti = instantiate(compose_train(["data=kitti", f"data.root={tiny_dataset}"], run_dir=tmp_path).data)
+    assert isinstance(kitti, KittiOdometryDataModule) and kitti.size == (192, 640) and kitti.batch_size == 12
+    synthetic = instantiate(compose_train(["data=synthetic", f"paths.data_dir={tmp_path}"], run_dir=tmp_path).data)
+    assert synthetic.synthetic is not None and str(synthetic.root).startswith(str(tmp_path))
+
+
+def test_paper_kitti_holds_the_papers_numbers(tmp_path: Path) -> None:
+    cfg = compose_train(["experiment=paper_kitti", f"data.root={tmp_path}"], run_dir=tmp_path)
+    assert (cfg.data.height, cfg.data.width, cfg.data.batch_size) == (192, 640, 12)
+    assert cfg.data.train_sequences == [f"{i:02d}" for i in range(9)]
+    assert list(cfg.data.test_sequences) == ["09", "10"]
+    assert list(cfg.data.val_sequences) == ["09", "10"]  # val = test, as the authors did
+    assert cfg.trainer.max_epochs == 40
+    assert cfg.model.optimizer.lr == 1e-4
+    assert list(cfg.model.scheduler.milestones) == [20] and cfg.model.scheduler.gamma == 0.5
+    assert cfg.model.scheduler_interval == "epoch"
+    loss = cfg.model.loss
+    assert (loss.lambda_gc, loss.lambda_smooth, loss.lambda_reg, loss.alpha) == (1e-2, 1e-3, 2e-5, 0.1)
+    assert cfg.fusion.name == "mlf" and cfg.fusion.pose_net.threshold == 0.02
+    assert cfg.model.detach_pose_disp is False
+    assert cfg.experiment_name == "paper_kitti"
+
+
+def test_fusion_study_is_a_multirun_over_the_six_fusions(tmp_path: Path) -> None:
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose("train", overrides=["experiment=fusion_study"], return_hydra_config=True)
+    assert cfg.hydra.mode.name == "MULTIRUN"
+    assert cfg.hydra.sweeper.params.fusion.split(",") == list(FUSIONS)
+    assert cfg.experiment_name == "fusion_study"
+    assert cfg.data.height == 64 and cfg.model.scheduler_interval == "step"  # the synthetic_quick base
+
+
+def test_optuna_search_space_targets_real_keys(tmp_path: Path) -> None:
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose("train", overrides=["hparams_search=mlf_optuna", "data=kitti", f"data.root={tmp_path}"],
+                      return_hydra_config=True)
+    sweeper = cfg.hydra.sweeper
+    assert sweeper._target_.endswith("OptunaSweeper") and sweeper.direction == "minimize"
+    assert set(sweeper.params) == {"model.loss.lambda_gc", "model.loss.lambda_smooth", "fusion.lambda_reg",
+                                   "model.loss.alpha", "fusion.pose_net.threshold"}
+    for key in sweeper.params:
+        assert OmegaConf.select(cfg, key) is not None, key
+    assert cfg.optimized_metric == "t_rel"
+
+
+@pytest.mark.parametrize("launcher,target", [("slurm", "SlurmLauncher"), ("local", "LocalLauncher")])
+def test_submitit_launcher_configs(launcher: str, target: str) -> None:
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose("train", overrides=[f"hydra/launcher={launcher}", "data=kitti", "data.root=/tmp"],
+                      return_hydra_config=True)
+    assert cfg.hydra.launcher._target_.endswith(target)
+    assert cfg.hydra.launcher.timeout_min > 0
+    if launcher == "slurm":
+        assert {"partition", "gpus_per_node", "tasks_per_node", "nodes"} <= set(cfg.hydra.launcher)
+
+
+def test_validate_config_accepts_the_tiny_run(tiny_dataset: Path, tmp_path: Path) -> None:
+    validate_config(compose_train(tiny_train_overrides(tiny_dataset), run_dir=tmp_path))
+
+
+@pytest.mark.parametrize(
+    "overrides,message",
+    [
+        (["data.height=100"], "data.height=100: expected a positive multiple of 32"),
+        (["data.width=330"], "data.width=330: expected a positive multiple of 32"),
+        (["data=kitti", "data.root=/nonexistent/kitti"], "data.root='/nonexistent/kitti': not a directory"),
+        (["data=kitti"], "data.root is not set"),
+        (["trainer.limit_val_batches=2"], "trainer.limit_val_batches=2"),
+        (["ckpt_path=/nonexistent.ckpt"], "ckpt_path='/nonexistent.ckpt': no such checkpoint file"),
+        (["train=false"], "train=false needs ckpt_path"),
+        (["model.scheduler_interval=batch"], "model.scheduler_interval='batch'"),
+    ],
+)
+def test_validate_config_errors_name_key_and_value(overrides: list[str], message: str, tiny_dataset: Path,
+                                                   tmp_path: Path) -> None:
+    base = tiny_train_overrides(tiny_dataset)
+    if "data=kitti" in overrides:
+        base = [o for o in base if not o.startswith(("data.synthetic", "data.root"))]
+    cfg = compose_train([*base, *overrides], run_dir=tmp_path)
+    with pytest.raises(ConfigError) as info:
+        validate_config(cfg)
+    assert message in str(info.value)
+    assert "\n" not in str(info.value)
+
+
+def test_check_overrides_rejects_unknown_group_options() -> None:
+    check_overrides(["fusion=rgb,mlf", "trainer=cpu", "hydra/launcher=submitit_local", "experiment=null", "-m"])
+    with pytest.raises(ConfigError, match=r"unknown fusion option 'rgbd'.*choose one of depth, early, late"):
+        check_overrides(["fusion=rgb,rgbd"])
+    with pytest.raises(ConfigError, match=r"unknown trainer option 'tpu'"):
+        check_overrides(["trainer=tpu"])

@@ -1,0 +1,272 @@
+"""fusionvo.report on fake multirun folders built here (known numbers), and on a real tiny sweep."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from fusionvo.report import (
+    BASELINE_LABEL,
+    PAPER_ORDER,
+    _positional_to_override,
+    build_table,
+    collect_runs,
+    make_report,
+    to_markdown,
+)
+
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+PAPER_TABLE = json.loads((SHARED / "paper" / "tables.json").read_text())["fusion_variants_seq09_seq10"]
+# The paper's row names for our fusion registry names.
+PAPER_ROW = {"rgb": "rgb", "depth": "depth", "early": "early", "late": "late", "middle": "middle",
+             "mlf": "multi_layer"}
+SEQS = ("09", "10")
+METRIC_OF = {"rmse": "ate_rmse", "t_rel": "t_rel", "r_rel": "r_rel"}
+BASELINE = {"09": {"ate_rmse": 40.0, "t_rel": 30.0, "r_rel": 9.0},
+            "10": {"ate_rmse": 20.0, "t_rel": 25.0, "r_rel": 8.0},
+            "average": {"ate_rmse": 30.0, "t_rel": 27.5, "r_rel": 8.5}}
+
+
+def paper_means(fusion: str) -> dict[str, dict[str, float]]:
+    """The paper's numbers for a variant as a metrics.json 'test' block: {"09": {"ate_rmse": ..}, ...}."""
+    block: dict[str, dict[str, float]] = {}
+    for column, value in zip(PAPER_TABLE["columns"], PAPER_TABLE[PAPER_ROW[fusion]]):
+        seq, metric = column.split("_", 1)
+        block.setdefault("average" if seq == "avg" else seq, {})[METRIC_OF[metric]] = value
+    return block
+
+
+def spread(fusion: str) -> float:
+    """Per-variant seed offset: seed 0 gets mean - d, seed 1 mean + d (so std = d·√2)."""
+    return 0.1 * (PAPER_ORDER.index(fusion) + 1)
+
+
+def circle_trajectory(n: int, radius: float, scale: float = 1.0, arc: float = np.pi / 2) -> np.ndarray:
+    """(n, 4, 4) camera-to-world poses driving along a circular arc in the x–z plane."""
+    angles = np.linspace(0.0, arc, n)
+    poses = np.tile(np.eye(4), (n, 1, 1))
+    poses[:, 0, 3] = scale * radius * (1 - np.cos(angles))
+    poses[:, 2, 3] = scale * radius * np.sin(angles)
+    for i, a in enumerate(angles):
+        c, s = np.cos(a), np.sin(a)
+        poses[i, :3, :3] = [[c, 0, -s], [0, 1, 0], [s, 0, c]]
+    return poses
+
+
+def save_poses(path: Path, poses: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savetxt(path, poses[:, :3, :].reshape(len(poses), 12), fmt="%.9e")
+
+
+def make_job(root: Path, num: int, fusion: str, seed: int, data_root: Path, *, test=None, status="ok",
+             error=None, write_metrics=True, extra_overrides=()) -> Path:
+    job = root / str(num)
+    (job / ".hydra").mkdir(parents=True)
+    config = {"seed": seed, "fusion": {"name": fusion}, "data": {"root": str(data_root)},
+              "paths": {"out": "${hydra:runtime.output_dir}"}}  # an interpolation that cannot resolve offline
+    (job / ".hydra" / "config.yaml").write_text(yaml.safe_dump(config))
+    overrides = [f"fusion={fusion}", f"seed={seed}", *extra_overrides]
+    (job / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(overrides))
+    if write_metrics:
+        metrics = {"fusion": fusion, "seed": seed, "experiment": "fusion_study", "status": status,
+                   "error": error, "test": test or {}, "baseline_straight": BASELINE if status == "ok" else {},
+                   "best_val": {"average": {}, "epoch": 0, "step": 0}, "train_seconds": 1.0}
+        (job / "metrics.json").write_text(json.dumps(metrics))
+    if status == "ok" and write_metrics:
+        for k, seq in enumerate(SEQS):
+            # Each variant drives a slightly different arc than the ground truth, at an arbitrary scale.
+            arc = np.pi / 2 * (1 + 0.1 * PAPER_ORDER.index(fusion))
+            save_poses(job / "trajectories" / f"{seq}.txt", circle_trajectory(30, 50.0 + 10 * k, 0.3, arc))
+    return job
+
+
+@pytest.fixture()
+def study_dir(tmp_path: Path) -> Path:
+    """6 variants × 2 seeds (means = the paper's table), one failed job, one killed job."""
+    data_root = tmp_path / "data"
+    for k, seq in enumerate(SEQS):
+        save_poses(data_root / "poses" / f"{seq}.txt", circle_trajectory(30, radius=50.0 + 10 * k))
+    sweep = tmp_path / "multirun"
+    num = 0
+    for fusion in PAPER_ORDER:
+        d = spread(fusion)
+        for seed, sign in ((0, -1.0), (1, 1.0)):
+            test = {seq: {m: v + sign * d for m, v in vals.items()} | {"rpe_trans": 0.1, "rpe_rot": 0.2}
+                    for seq, vals in paper_means(fusion).items()}
+            make_job(sweep, num, fusion, seed, data_root, test=test)
+            num += 1
+    make_job(sweep, num, "mlf", 2, data_root, status="failed",
+             error="RuntimeError: loss became NaN at step 12\nTraceback (most recent call last):\n  ...")
+    make_job(sweep, num + 1, "late", 2, data_root, write_metrics=False)
+    (sweep / "multirun.yaml").write_text("hydra: {}\n")  # Hydra writes this; it is not a job
+    return sweep
+
+
+def test_collect_runs_reads_every_job_in_numeric_order(study_dir: Path) -> None:
+    runs = collect_runs(study_dir)
+    assert [r.job for r in runs] == [str(i) for i in range(14)]
+    assert [r.status for r in runs].count("ok") == 12
+    failed, missing = runs[12], runs[13]
+    assert (failed.status, failed.fusion, failed.seed) == ("failed", "mlf", 2)
+    assert failed.error == "RuntimeError: loss became NaN at step 12"
+    assert (missing.status, missing.fusion, missing.seed) == ("missing", "late", 2)
+    assert "metrics.json not found" in missing.error
+
+
+def test_table_means_stds_and_order(study_dir: Path) -> None:
+    table = build_table(collect_runs(study_dir))
+    assert table.sequences == ["09", "10"]
+    variants = [row for row in table.rows if row.kind == "variant"]
+    assert [row.fusion for row in variants] == list(PAPER_ORDER)
+    for row in variants:
+        assert row.n == 2 and sorted(row.seeds) == [0, 1]
+        expected = paper_means(row.fusion)
+        for seq, key in (("09", "09"), ("10", "10"), ("average", "avg")):
+            for metric in ("ate_rmse", "t_rel", "r_rel"):
+                cell = row.cells[f"{key}_{metric}"]
+                assert cell.mean == pytest.approx(expected[seq][metric], abs=1e-12)
+                # two values m ± d: sample std (ddof=1) is d·√2
+                assert cell.std == pytest.approx(spread(row.fusion) * math.sqrt(2), abs=1e-12)
+    baseline = [row for row in table.rows if row.kind == "baseline"]
+    assert len(baseline) == 1 and baseline[0].label == BASELINE_LABEL
+    assert baseline[0].cells["10_t_rel"].mean == 25.0 and baseline[0].cells["10_t_rel"].std is None
+    failed = [row for row in table.rows if row.kind == "failed"]
+    assert [row.status for row in failed] == [
+        "failed: RuntimeError: loss became NaN at step 12",
+        "missing: metrics.json not found (job killed or still running?)",
+    ]
+    assert failed[0].label == "mlf (seed=2) [job 12]" and failed[1].label == "late (seed=2) [job 13]"
+
+
+def test_best_cells_match_paper_bold(study_dir: Path) -> None:
+    table = build_table(collect_runs(study_dir))
+    rows = table.rows
+    for j, column in enumerate(PAPER_TABLE["columns"]):
+        values = {f: PAPER_TABLE[PAPER_ROW[f]][j] for f in PAPER_ORDER}
+        lowest = min(values.values())
+        expected = {f for f, v in values.items() if v == lowest}
+        seq, metric = column.split("_", 1)
+        key = f"{seq}_{METRIC_OF[metric]}"
+        assert {rows[i].fusion for i in table.best[key]} == expected, key
+    # the paper's own bold cells: depth on 10 RMSE, middle on 09 r_rel, mlf elsewhere
+    assert {rows[i].fusion for i in table.best["10_ate_rmse"]} == {"depth"}
+    assert {rows[i].fusion for i in table.best["09_r_rel"]} == {"middle"}
+    markdown = to_markdown(table)
+    depth_line = next(line for line in markdown.splitlines() if line.startswith("| depth |"))
+    assert "**6.04 ± 0.28**" in depth_line  # d = 0.2 for depth -> std 0.2828
+    mlf_line = next(line for line in markdown.splitlines() if line.startswith("| mlf |"))
+    assert mlf_line.count("**") == 2 * 7  # bold in 7 of the 9 columns
+    assert "**8.61 ± 0.85**" in mlf_line
+    assert "| straight (baseline) | — | 40.00 |" in markdown
+    assert "| mlf (seed=2) [job 12] | 0 | — |" in markdown
+
+
+def test_report_files_csv_round_trip_and_plots(study_dir: Path) -> None:
+    result = make_report(study_dir, quiet=True)
+    table = result["table"]
+    with open(study_dir / "report.csv", newline="") as handle:
+        records = list(csv.DictReader(handle))
+    assert [r["label"] for r in records] == [row.label for row in table.rows]
+    for record, row in zip(records, table.rows):
+        assert int(record["n"]) == row.n and record["kind"] == row.kind
+        for key, cell in row.cells.items():
+            assert float(record[key]) == cell.mean
+            assert (record[f"{key}_std"] == "") == (cell.std is None)
+            if cell.std is not None:
+                assert float(record[f"{key}_std"]) == cell.std
+    assert records[5]["seeds"] == "0;1" and float(records[5]["avg_t_rel"]) == pytest.approx(4.39)
+    assert records[-2]["status"].startswith("failed: RuntimeError") and records[-2]["09_ate_rmse"] == ""
+    markdown = (study_dir / "report.md").read_text()
+    assert "| rgb | 2 | 11.10 ± 0.14 |" in markdown
+    assert "![trajectory_09](plots/trajectory_09.png)" in markdown
+    import matplotlib.image
+
+    for seq in SEQS:
+        png = study_dir / "plots" / f"trajectory_{seq}.png"
+        image = matplotlib.image.imread(png)
+        assert image.ndim == 3 and image.shape[0] > 200 and image.shape[1] > 200
+        assert image[..., :3].std() > 0.01  # something was drawn
+    assert not [n for n in table.notes if "no ground truth" in n]
+
+
+def test_swept_keys_become_row_labels(tmp_path: Path) -> None:
+    data_root = tmp_path / "data"
+    sweep = tmp_path / "lambda_sweep"
+    values = {"1e-3": 5.0, "1e-2": 4.0, "0.1": 6.0}
+    for num, (lam, t_rel) in enumerate(values.items()):
+        test = {"09": {"ate_rmse": 10.0, "t_rel": t_rel, "r_rel": 1.0}}
+        make_job(sweep, num, "mlf", 0, data_root, test=test, extra_overrides=[f"loss.lambda_gc={lam}",
+                                                                                "trainer.max_epochs=1"])
+    table = build_table(collect_runs(sweep))
+    labels = [row.label for row in table.rows if row.kind == "variant"]
+    # numeric order of the swept value; the constant override (max_epochs) is not part of the label
+    assert labels == ["mlf (loss.lambda_gc=1e-3)", "mlf (loss.lambda_gc=1e-2)", "mlf (loss.lambda_gc=0.1)"]
+    best = table.best["09_t_rel"]
+    assert [table.rows[i].label for i in best] == ["mlf (loss.lambda_gc=1e-2)"]
+    # a single seed: plain values, no "±"; the average is the mean over the one sequence
+    row = table.rows[0]
+    assert row.cells["avg_t_rel"].mean == 5.0 and row.cells["avg_t_rel"].std is None
+    assert "±" not in to_markdown(table)
+
+
+def test_bad_inputs_give_clear_errors(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError, match="does_not_exist"):
+        collect_runs(tmp_path / "does_not_exist")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="no job folders"):
+        collect_runs(tmp_path / "empty")
+    job = make_job(tmp_path / "sweep", 0, "rgb", 0, tmp_path, test={"09": {"t_rel": 1.0}})
+    (job / "metrics.json").write_text(json.dumps({"status": "ok", "test": {"09": 3.0}}))
+    with pytest.raises(ValueError, match=r"metrics.json: 'test.09' must be a dict"):
+        collect_runs(tmp_path / "sweep")
+    (job / "metrics.json").write_text('{"status": "ok", "test": {')  # truncated by a kill
+    [run] = collect_runs(tmp_path / "sweep")
+    assert run.status == "failed" and "not valid JSON" in run.error
+
+
+def test_cli_accepts_positional_and_key_value(study_dir: Path) -> None:
+    assert _positional_to_override(["some/dir", "plots=false"]) == ["dir=some/dir", "plots=false"]
+    assert _positional_to_override(["dir=x", "--cfg", "job"]) == ["dir=x", "--cfg", "job"]
+    done = subprocess.run([sys.executable, "-m", "fusionvo.report", str(study_dir), "plots=false", "decimals=3"],
+                          capture_output=True, text=True, timeout=120, cwd=study_dir.parent)
+    assert done.returncode == 0, done.stderr
+    assert "8.610" in done.stdout and "straight (baseline)" in done.stdout
+    assert "| mlf | 2 | **9.860 ± 0.849** | **3.900 ± 0.849** | 1.410 ± 0.849 |" in (study_dir / "report.md").read_text()
+    assert not (study_dir / "plots").exists()
+    assert not (study_dir.parent / "outputs").exists()  # Hydra wrote no run folder of its own
+
+
+@pytest.mark.slow
+def test_report_on_a_real_tiny_multirun(tiny_multirun: Path, tmp_path: Path) -> None:
+    """The conftest sweep fusion=rgb,mlf × debug_nan_steps=[],[0]: two trained jobs, two failed ones."""
+    import shutil
+
+    sweep = tmp_path / "sweep"
+    shutil.copytree(tiny_multirun, sweep, ignore=shutil.ignore_patterns("checkpoints", "csv", "wandb", "tensorboard"))
+    result = make_report(sweep, quiet=True)
+    table = result["table"]
+    variants = [row for row in table.rows if row.kind == "variant"]
+    failed = [row for row in table.rows if row.kind == "failed"]
+    assert [row.label for row in variants] == ["rgb (debug_nan_steps=[])", "mlf (debug_nan_steps=[])"]
+    assert [row.label for row in failed] == ["rgb (debug_nan_steps=[0], seed=0) [job 1]",
+                                            "mlf (debug_nan_steps=[0], seed=0) [job 3]"]
+    assert all(row.status.startswith("failed: ") and len(row.status) > len("failed: ") for row in failed)
+    assert any(row.kind == "baseline" for row in table.rows)
+    for row in variants:
+        [run] = row.runs
+        recorded = json.loads((run.job_dir / "metrics.json").read_text())["test"]
+        for seq in table.sequences:
+            value = recorded[seq]["ate_rmse"]
+            assert row.cells[f"{seq}_ate_rmse"].mean == value and row.cells[f"{seq}_ate_rmse"].std is None
+    # ground truth found through the jobs' data.root; one overlay per test sequence
+    assert [p.name for p in result["plots"]] == [f"trajectory_{seq}.png" for seq in table.sequences]
+    assert not [n for n in table.notes if "no ground truth" in n]
+    assert (sweep / "report.md").read_text().count("| failed: ") == 2
