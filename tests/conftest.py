@@ -1,7 +1,7 @@
 """Shared fixtures: a tiny synthetic KITTI-layout dataset (generated once per session), composed
 training configs, and the command line of tiny ``python -m fusionvo.train`` runs.
 
-Other test files can use ``tiny_dataset`` (root of 3 train / 1 val / 1 test sequences of 12 frames
+Other test files can use ``tiny_dataset`` (root of 3 train / 1 val / 1 test sequences of 8 frames
 at 64x192), ``tiny_train_overrides(root)`` and ``tiny_multirun`` (a finished 4-job multirun
 ``fusion=rgb,mlf`` × ``debug_nan_steps=[],[0]``: for each fusion one job that trains and one that
 fails on a forced NaN; run once per session).
@@ -35,14 +35,14 @@ def tiny_dataset_config():
     from fusionvo.data.synthetic import SyntheticConfig
 
     return SyntheticConfig(
-        height=TINY_SIZE[0], width=TINY_SIZE[1], num_train=3, num_val=1, num_test=1, frames=(12, 12),
+        height=TINY_SIZE[0], width=TINY_SIZE[1], num_train=3, num_val=1, num_test=1, frames=(8, 8),
         seed=0, supersample=1, hard_cases=False, workers=1,
     )
 
 
 @pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Root of a tiny generated dataset: sequences 00-02 train, 03 val, 04 test, 12 frames each."""
+    """Root of a tiny generated dataset: sequences 00-02 train, 03 val, 04 test, 8 frames each."""
     from fusionvo.data.synthetic import generate_dataset
 
     root = tmp_path_factory.mktemp("tiny_synthetic")
@@ -50,7 +50,10 @@ def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def tiny_train_overrides(root: Path, batch_size: int = 2, max_steps: int = 2) -> list[str]:
-    """Overrides for a few-second CPU run of ``conf/train.yaml`` on :func:`tiny_dataset`."""
+    """Overrides for a few-second CPU run of ``conf/train.yaml`` on :func:`tiny_dataset`.
+
+    ``max_steps`` optimiser steps with one validation at the end, then the test stage.
+    """
     return [
         "data.synthetic=null",
         f"data.root={root}",
@@ -64,6 +67,8 @@ def tiny_train_overrides(root: Path, batch_size: int = 2, max_steps: int = 2) ->
         "trainer.precision=bf16-mixed",
         f"trainer.max_steps={max_steps}",
         "trainer.max_epochs=-1",
+        "trainer.check_val_every_n_epoch=null",
+        f"trainer.val_check_interval={max_steps}",
         "trainer.log_every_n_steps=1",
         "trainer.enable_model_summary=false",
         "logger.csv.flush_logs_every_n_steps=1",

@@ -246,27 +246,71 @@ def test_cli_accepts_positional_and_key_value(study_dir: Path) -> None:
 
 @pytest.mark.slow
 def test_report_on_a_real_tiny_multirun(tiny_multirun: Path, tmp_path: Path) -> None:
-    """The conftest sweep fusion=rgb,mlf × debug_nan_steps=[],[0]: two trained jobs, two failed ones."""
+    """The conftest sweep (fusion=rgb,mlf × debug_nan_steps=[],[0]) as fusionvo.train wrote it."""
     import shutil
 
     sweep = tmp_path / "sweep"
     shutil.copytree(tiny_multirun, sweep, ignore=shutil.ignore_patterns("checkpoints", "csv", "wandb", "tensorboard"))
+    jobs = {p.name: json.loads((p / "metrics.json").read_text()) for p in sweep.iterdir() if p.name.isdigit()}
+    assert sorted(jobs) == ["0", "1", "2", "3"]
     result = make_report(sweep, quiet=True)
     table = result["table"]
-    variants = [row for row in table.rows if row.kind == "variant"]
-    failed = [row for row in table.rows if row.kind == "failed"]
-    assert [row.label for row in variants] == ["rgb (debug_nan_steps=[])", "mlf (debug_nan_steps=[])"]
-    assert [row.label for row in failed] == ["rgb (debug_nan_steps=[0], seed=0) [job 1]",
-                                            "mlf (debug_nan_steps=[0], seed=0) [job 3]"]
-    assert all(row.status.startswith("failed: ") and len(row.status) > len("failed: ") for row in failed)
-    assert any(row.kind == "baseline" for row in table.rows)
-    for row in variants:
-        [run] = row.runs
-        recorded = json.loads((run.job_dir / "metrics.json").read_text())["test"]
-        for seq in table.sequences:
-            value = recorded[seq]["ate_rmse"]
-            assert row.cells[f"{seq}_ate_rmse"].mean == value and row.cells[f"{seq}_ate_rmse"].std is None
-    # ground truth found through the jobs' data.root; one overlay per test sequence
+    assert table.sequences == sorted(jobs["0"]["test"].keys() - {"average"})
+    by_label = {row.label: row for row in table.rows}
+    for num, metrics in sorted(jobs.items()):
+        overrides = yaml.safe_load((sweep / num / ".hydra" / "overrides.yaml").read_text())
+        swept = next(o for o in overrides if o.startswith("debug_nan_steps="))
+        label = f"{metrics['fusion']} ({swept})"
+        if metrics["status"] == "ok":
+            row = by_label[label]  # one job per (fusion, debug_nan_steps): n = 1, plain values
+            assert row.kind == "variant" and row.n == 1 and row.seeds == [metrics["seed"]]
+            for seq in table.sequences:
+                cell = row.cells[f"{seq}_ate_rmse"]
+                assert cell.mean == metrics["test"][seq]["ate_rmse"] and cell.std is None
+                t_rel = metrics["test"][seq]["t_rel"]  # null: the sequence is shorter than 100 m
+                assert math.isnan(row.cells[f"{seq}_t_rel"].mean) if t_rel is None else \
+                    row.cells[f"{seq}_t_rel"].mean == t_rel
+        else:
+            row = by_label[f"{metrics['fusion']} ({swept}, seed={metrics['seed']}) [job {num}]"]
+            assert row.kind == "failed" and row.status == f"failed: {metrics['error'].splitlines()[0]}"
+    baseline = next(row for row in table.rows if row.kind == "baseline")
+    ok_job = next(m for m in jobs.values() if m["status"] == "ok")
+    assert baseline.cells["avg_ate_rmse"].mean == ok_job["baseline_straight"]["average"]["ate_rmse"]
+    # ground truth found through the jobs' data.root: one overlay per test sequence
     assert [p.name for p in result["plots"]] == [f"trajectory_{seq}.png" for seq in table.sequences]
     assert not [n for n in table.notes if "no ground truth" in n]
-    assert (sweep / "report.md").read_text().count("| failed: ") == 2
+    markdown = (sweep / "report.md").read_text()
+    assert markdown.count("| failed: ") == sum(m["status"] != "ok" for m in jobs.values())
+
+
+def load_run_study():
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "experiments" / "run_study.py"
+    spec = importlib.util.spec_from_file_location("run_study", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_run_study_command_and_publish(study_dir: Path, tmp_path: Path) -> None:
+    run_study = load_run_study()
+    command = run_study.train_command(tmp_path / "sweep", [0, 1, 2], quick=True, extra=["trainer=gpu"])
+    assert command[1:6] == ["-m", "fusionvo.train", "-m", "experiment=fusion_study", f"hydra.sweep.dir={tmp_path / 'sweep'}"]
+    assert "seed=0,1,2" in command and "trainer.max_steps=2" in command and command[-1] == "trainer=gpu"
+    # the quick run must never reuse (and so re-render) the default synthetic dataset folder
+    assert any(arg.startswith("data.root=") and "study_quick" in arg for arg in command)
+    assert "trainer.max_steps=2" not in run_study.train_command(tmp_path, [0], quick=False, extra=[])
+
+    results = tmp_path / "results" / "fusion_study"
+    with pytest.raises(FileNotFoundError, match="report.md not found"):
+        run_study.publish(study_dir, results, {})
+    make_report(study_dir, quiet=True)
+    (results / "stale.txt").parent.mkdir(parents=True)
+    (results / "stale.txt").write_text("from an older study")
+    written = run_study.publish(study_dir, results, {"name": "fusion_study", "seeds": [0, 1]})
+    assert sorted(p.relative_to(results).as_posix() for p in written) == [
+        "plots/trajectory_09.png", "plots/trajectory_10.png", "report.csv", "report.md", "study.json"]
+    assert (results / "report.md").read_text() == (study_dir / "report.md").read_text()
+    assert json.loads((results / "study.json").read_text())["seeds"] == [0, 1]
+    assert not (results / "stale.txt").exists()

@@ -339,6 +339,15 @@ def _aggregate(blocks: list[dict[str, dict[str, float]]], sequences: list[str], 
     return cells
 
 
+def _same_block(a: dict[str, dict[str, float]], b: dict[str, dict[str, float]]) -> bool:
+    """Equal metric blocks, NaN equal to NaN (JSON null), up to float round-off."""
+    if a.keys() != b.keys() or any(a[k].keys() != b[k].keys() for k in a):
+        return False
+    return all(
+        np.isclose(a[k][m], b[k][m], rtol=1e-9, atol=0.0, equal_nan=True) for k in a for m in a[k]
+    )
+
+
 def build_table(runs: Sequence[JobRun]) -> ReportTable:
     """Group jobs into rows (fusion × other swept keys; seeds pooled) and aggregate the metrics.
 
@@ -406,7 +415,7 @@ def build_table(runs: Sequence[JobRun]) -> ReportTable:
                 cells=_aggregate([reference.baseline], sequences, columns),
             )
         )
-        differing = [r.job for r in with_baseline[1:] if r.baseline != reference.baseline]
+        differing = [r.job for r in with_baseline[1:] if not _same_block(r.baseline, reference.baseline)]
         if differing:
             notes.append(
                 f"baseline_straight differs between jobs (shown: job {reference.job}; differing: {differing})"

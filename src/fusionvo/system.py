@@ -188,7 +188,7 @@ class FusionVOSystem(pl.LightningModule):
             "train/smoothness": out.smoothness,
             "train/regulariser": out.regulariser,
         }
-        self.log_dict({k: v.detach() for k, v in terms.items()}, on_step=True, on_epoch=True, batch_size=b)
+        self.log_dict({k: v.detach() for k, v in terms.items()}, on_step=True, on_epoch=False, batch_size=b)
         self.log("loss", total.detach(), prog_bar=True, logger=False, batch_size=b)
         every = self.hparams.log_images_every_n_steps if self._trainer is not None else 0
         if every and self.global_step % every == 0:

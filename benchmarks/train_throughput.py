@@ -1,0 +1,225 @@
+"""Training throughput: samples/s of one full training step per fusion, size and precision (CPU).
+
+A step is what ``fusionvo.train`` runs per batch: the system built from conf/train.yaml
+(``fusionvo.train.build_system``), a Lightning ``Trainer.fit`` iteration on batch-4 snippets of
+3 frames: depth net on 12 frames, pose net on 8 pairs, the self-supervised loss with warping,
+backward and the Adam step. fp32 is ``precision=32-true``; bf16 is Lightning's ``bf16-mixed``,
+i.e. ``torch.autocast("cpu", dtype=torch.bfloat16)``. Every configuration runs in its own
+subprocess so its peak memory (``ru_maxrss``) is its own.
+
+    python benchmarks/train_throughput.py                               # the whole matrix (slow)
+    python benchmarks/train_throughput.py --fusions mlf --steps 3       # mlf at both sizes, fp32 + bf16
+
+Reference (this machine, the authors' multi-layer pose net + Monodepth2 depth net with a trivial
+loss, no warping): 7.7 s per batch-4 step at 192x640 in fp32, 4.8 s under bf16 autocast, 0.95 s
+at 64x192 in fp32. Target for ``mlf``: fp32 no slower than the reference, bf16-mixed at most
+0.6x the fp32 reference.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+FUSIONS = ("rgb", "depth", "early", "late", "middle", "mlf")
+PRECISIONS = {"fp32": "32-true", "bf16": "bf16-mixed"}
+BATCH = 4
+# seconds per batch-4 step of the authors' nets with a trivial loss: (H, W) -> {precision: s}
+REFERENCE_S = {(192, 640): {"fp32": 7.7, "bf16": 4.8}, (64, 192): {"fp32": 0.95}}
+BF16_TARGET_RATIO = 0.6  # bf16-mixed step / fp32 reference step
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"192x640"`` -> ``(192, 640)``; both divisible by 32."""
+    try:
+        height, width = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size {text!r}: expected HxW, e.g. 192x640") from None
+    if height <= 0 or width <= 0 or height % 32 or width % 32:
+        raise argparse.ArgumentTypeError(f"size {text!r}: H and W must be positive multiples of 32")
+    return height, width
+
+
+def parse_list(choices: tuple[str, ...] | list[str]):
+    def parse(text: str) -> list[str]:
+        values = [v.strip() for v in text.split(",") if v.strip()]
+        bad = [v for v in values if v not in choices]
+        if bad or not values:
+            raise argparse.ArgumentTypeError(f"{text!r}: expected a comma list of {', '.join(choices)}")
+        return values
+
+    return parse
+
+
+# ------------------------------------------------------------------------------------------ child
+
+
+def build_system(fusion: str, height: int, width: int):
+    """The training system exactly as ``fusionvo.train`` builds it for ``fusion`` at ``height x width``."""
+    from hydra import compose, initialize_config_dir
+
+    from fusionvo.train import build_system as build
+
+    overrides = [f"fusion={fusion}", f"data.height={height}", f"data.width={width}",
+                 "model.log_images_every_n_steps=0"]
+    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=overrides)
+    return build(cfg), bool(cfg.trainer.get("deterministic", False))
+
+
+def snippet_batches(height: int, width: int, num_scales: int):
+    """A dataset yielding one fixed train batch (``frames``, ``frames_aug``, ``K``, ``pyramid``)."""
+    import torch
+    from torch.utils.data import Dataset
+
+    from fusionvo.data.augment import build_pyramid
+
+    generator = torch.Generator().manual_seed(0)
+    # smooth random images (a blurred noise field), so SSIM and the auto-mask see texture, not noise
+    coarse = torch.rand(BATCH * 3, 3, height // 8, width // 8, generator=generator)
+    frames = torch.nn.functional.interpolate(coarse, size=(height, width), mode="bilinear", align_corners=False)
+    frames = frames.view(BATCH, 3, 3, height, width)
+    K = torch.tensor([[0.58 * width, 0.0, 0.5 * width], [0.0, 1.92 * height, 0.5 * height], [0.0, 0.0, 1.0]])
+
+    class Fixed(Dataset):
+        def __len__(self) -> int:
+            return 1 << 20
+
+        def __getitem__(self, index: int) -> dict:
+            # the pyramid is built per batch, as the datamodule does in on_after_batch_transfer
+            return {"frames": frames, "frames_aug": frames, "K": K.expand(BATCH, 3, 3).clone(),
+                    "pyramid": build_pyramid(frames, num_scales)}
+
+    return Fixed()
+
+
+def run_child(fusion: str, height: int, width: int, precision: str, steps: int, warmup: int) -> dict:
+    """Time ``steps`` training iterations after ``warmup`` ones; returns the figures as a dict."""
+    import lightning.pytorch as pl
+    import torch
+    from torch.utils.data import DataLoader
+
+    torch.manual_seed(0)
+    system, deterministic = build_system(fusion, height, width)
+    ends: list[float] = []
+
+    class StepTimer(pl.Callback):
+        def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+            ends.append(time.perf_counter())
+
+    trainer = pl.Trainer(
+        accelerator="cpu", devices=1, precision=PRECISIONS[precision], max_steps=warmup + steps, max_epochs=-1,
+        logger=False, enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
+        limit_val_batches=0, num_sanity_val_steps=0, deterministic=deterministic, callbacks=[StepTimer()],
+    )
+    loader = DataLoader(snippet_batches(height, width, system.loss.num_scales), batch_size=None, num_workers=0)
+    trainer.fit(system, train_dataloaders=loader)
+    # iteration k = from the end of iteration k-1 to its own end: fetch, forward, loss, backward, step
+    durations = [b - a for a, b in zip(ends[warmup - 1:-1], ends[warmup:])] if warmup else []
+    seconds = sum(durations) / len(durations)
+    peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
+    return {
+        "fusion": fusion, "height": height, "width": width, "precision": precision, "steps": len(durations),
+        "seconds_per_step": seconds, "min_seconds_per_step": min(durations), "samples_per_s": BATCH / seconds,
+        "peak_rss_mib": peak_kib / 1024.0, "threads": torch.get_num_threads(),
+    }
+
+
+# ----------------------------------------------------------------------------------------- parent
+
+
+def run_configuration(fusion: str, size: tuple[int, int], precision: str, steps: int, warmup: int,
+                      timeout: float) -> dict:
+    cmd = [sys.executable, __file__, "--child", fusion, f"{size[0]}x{size[1]}", precision, str(steps), str(warmup)]
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env, cwd=REPO)
+    lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
+    if done.returncode != 0 or not lines:
+        tail = (done.stderr or done.stdout)[-2000:]
+        raise RuntimeError(f"configuration {fusion} {size} {precision} failed ({done.returncode}):\n{tail}")
+    return json.loads(lines[-1])
+
+
+def ratio_text(seconds: float, reference: float | None) -> str:
+    return "—" if reference is None else f"{seconds / reference:.2f}x"
+
+
+def verdict(result: dict) -> str:
+    """Whether an ``mlf`` figure meets its target (other fusions have none)."""
+    ref = REFERENCE_S.get((result["height"], result["width"]), {}).get("fp32")
+    if result["fusion"] != "mlf" or ref is None:
+        return ""
+    limit = ref if result["precision"] == "fp32" else BF16_TARGET_RATIO * ref
+    ok = result["seconds_per_step"] <= limit
+    return f"{'met' if ok else 'MISSED'} (≤ {limit:.2f} s)"
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--fusions", type=parse_list(FUSIONS), default=list(FUSIONS))
+    parser.add_argument("--sizes", type=lambda t: [parse_size(s) for s in t.split(",")],
+                        default=[(64, 192), (192, 640)], help="comma list of HxW (default 64x192,192x640)")
+    parser.add_argument("--steps", type=int, default=3, help="timed steps per configuration")
+    parser.add_argument("--warmup", type=int, default=1, help="untimed steps first (allocator, oneDNN caches)")
+    parser.add_argument("--precision", type=parse_list(tuple(PRECISIONS)), default=list(PRECISIONS),
+                        help="comma list of fp32,bf16")
+    parser.add_argument("--timeout", type=float, default=1800.0, help="seconds per configuration")
+    parser.add_argument("--json", type=Path, default=None, help="also write the results here")
+    parser.add_argument("--child", nargs=5, metavar=("FUSION", "HxW", "PRECISION", "STEPS", "WARMUP"),
+                        help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.child:
+        fusion, size, precision, steps, warmup = args.child
+        height, width = parse_size(size)
+        print(json.dumps(run_child(fusion, height, width, precision, int(steps), int(warmup))))
+        return
+    if args.steps < 1 or args.warmup < 1:
+        parser.error("--steps and --warmup must be >= 1")
+
+    from rich.console import Console
+    from rich.progress import Progress
+    from rich.table import Table
+
+    console = Console()
+    configs = [(f, s, p) for s in args.sizes for f in args.fusions for p in args.precision]
+    results = []
+    with Progress(console=console, transient=True) as progress:
+        task = progress.add_task("training steps", total=len(configs))
+        for fusion, size, precision in configs:
+            progress.update(task, description=f"{fusion} {size[0]}x{size[1]} {precision}")
+            results.append(run_configuration(fusion, size, precision, args.steps, args.warmup, args.timeout))
+            progress.advance(task)
+
+    table = Table(title=f"training step, batch {BATCH} × 3 frames, CPU ({os.cpu_count()} cores), "
+                        f"{args.steps} timed steps after {args.warmup} warm-up")
+    for column in ("fusion", "size", "precision", "s/step", "samples/s", "peak RSS (MiB)",
+                   "vs fp32 ref", "vs same-precision ref", "target (mlf)"):
+        table.add_column(column, justify="right" if column not in ("fusion", "precision") else "left")
+    for r in results:
+        refs = REFERENCE_S.get((r["height"], r["width"]), {})
+        table.add_row(
+            r["fusion"], f"{r['height']}x{r['width']}", r["precision"], f"{r['seconds_per_step']:.2f}",
+            f"{r['samples_per_s']:.2f}", f"{r['peak_rss_mib']:.0f}", ratio_text(r["seconds_per_step"], refs.get("fp32")),
+            ratio_text(r["seconds_per_step"], refs.get(r["precision"])), verdict(r),
+        )
+    console.print(table)
+    console.print("reference: authors' nets, trivial loss: 192x640 fp32 7.7 s, bf16 autocast 4.8 s; 64x192 fp32 0.95 s")
+    speedups = {}
+    for r in results:
+        speedups.setdefault((r["fusion"], r["height"], r["width"]), {})[r["precision"]] = r["seconds_per_step"]
+    for (fusion, h, w), by_precision in speedups.items():
+        if "fp32" in by_precision and "bf16" in by_precision:
+            console.print(f"{fusion} {h}x{w}: bf16-mixed / fp32 = {by_precision['bf16'] / by_precision['fp32']:.2f}")
+    if args.json is not None:
+        args.json.write_text(json.dumps(results, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()

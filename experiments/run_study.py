@@ -1,0 +1,161 @@
+"""Regenerate the fusion study with one command: train every variant, tabulate, publish.
+
+    python experiments/run_study.py                         # experiment=fusion_study, seed 0
+    python experiments/run_study.py --seeds 0,1,2           # mean ± std over three seeds
+    python experiments/run_study.py --quick                 # a minutes-long smoke run of the pipeline
+    python experiments/run_study.py -- trainer=gpu data.root=/data/kitti   # extra Hydra overrides
+    make study ARGS="--seeds 0,1,2"
+
+Steps: (1) ``python -m fusionvo.train -m experiment=fusion_study hydra.sweep.dir=<sweep>``
+(one job per fusion variant and seed); (2) ``python -m fusionvo.report <sweep>``; (3) copy
+``report.md``, ``report.csv`` and ``plots/`` to ``experiments/results/<name>/`` together with
+``study.json`` (the command, the sweep folder, the commit, the date).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import shutil
+import subprocess
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS = REPO / "experiments" / "results"
+SWEEPS = REPO / "logs" / "study"
+
+# --quick: every variant for 2 optimiser steps on a tiny synthetic set of its own (never the
+# default dataset folder, which the generator would otherwise re-render at the tiny size).
+QUICK_OVERRIDES: tuple[str, ...] = (
+    "data.root=${paths.data_dir}/synthetic_study_quick",
+    "data.synthetic.height=64",
+    "data.synthetic.width=192",
+    "data.synthetic.num_train=2",
+    "data.synthetic.num_val=1",
+    "data.synthetic.num_test=1",
+    "data.synthetic.frames=[24,24]",
+    "data.synthetic.supersample=1",
+    "data.synthetic.hard_cases=false",
+    "data.synthetic.workers=1",
+    "data.height=64",
+    "data.width=192",
+    "data.batch_size=2",
+    "data.num_workers=0",
+    "trainer.max_steps=2",
+    "trainer.max_time=null",
+    "trainer.enable_model_summary=false",
+    "callbacks.progress_bar=null",
+    "callbacks.model_summary=null",
+    "callbacks.last_checkpoint.every_n_train_steps=2",
+    "model.log_images_every_n_steps=0",
+)
+
+
+def parse_seeds(text: str) -> list[int]:
+    try:
+        seeds = [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seeds {text!r}: expected a comma list of integers, e.g. 0,1,2") from None
+    if not seeds:
+        raise argparse.ArgumentTypeError("--seeds: give at least one seed")
+    return seeds
+
+
+def train_command(sweep_dir: Path, seeds: Sequence[int], quick: bool, extra: Sequence[str]) -> list[str]:
+    """The ``fusionvo.train`` multirun command line of the study."""
+    return [
+        sys.executable, "-m", "fusionvo.train", "-m", "experiment=fusion_study",
+        f"hydra.sweep.dir={sweep_dir}", f"seed={','.join(str(s) for s in seeds)}",
+        *(QUICK_OVERRIDES if quick else ()), *extra,
+    ]
+
+
+def git_commit() -> str | None:
+    """The checked-out commit (read-only), or None outside a git checkout."""
+    done = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True)
+    return done.stdout.strip() if done.returncode == 0 else None
+
+
+def publish(sweep_dir: Path, results_dir: Path, provenance: dict) -> list[Path]:
+    """Copy the report of ``sweep_dir`` (report.md, report.csv, plots/) into ``results_dir``.
+
+    The previous contents of ``results_dir`` are replaced, so the folder always holds one study.
+
+    Raises:
+        FileNotFoundError: ``sweep_dir`` has no report.md (run ``fusionvo.report`` first).
+    """
+    sources = [sweep_dir / "report.md", sweep_dir / "report.csv"]
+    missing = [p for p in sources if not p.is_file()]
+    if missing:
+        raise FileNotFoundError(f"{missing[0]} not found: run `python -m fusionvo.report {sweep_dir}` first")
+    if results_dir.exists():
+        shutil.rmtree(results_dir)
+    results_dir.mkdir(parents=True)
+    written = [Path(shutil.copy2(p, results_dir / p.name)) for p in sources]
+    if (sweep_dir / "plots").is_dir():
+        shutil.copytree(sweep_dir / "plots", results_dir / "plots")
+        written += sorted((results_dir / "plots").glob("*.png"))
+    study = results_dir / "study.json"
+    study.write_text(json.dumps(provenance, indent=2) + "\n")
+    return [*written, study]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    extra: list[str] = []
+    if "--" in argv:  # everything after -- goes to fusionvo.train unchanged
+        cut = argv.index("--")
+        argv, extra = argv[:cut], argv[cut + 1:]
+    parser = argparse.ArgumentParser(description="Train the fusion study, tabulate it, publish the report.")
+    parser.add_argument("--name", default=None, help="results folder name (default fusion_study[_quick])")
+    parser.add_argument("--seeds", type=parse_seeds, default=[0], help="comma list, e.g. 0,1,2 (default 0)")
+    parser.add_argument("--quick", action="store_true", help="tiny data and 2 steps per job: checks the pipeline")
+    parser.add_argument("--sweep-dir", type=Path, default=None,
+                        help="multirun folder (default logs/study/<name>/<date_time>)")
+    parser.add_argument("--results-dir", type=Path, default=None, help="default experiments/results/<name>")
+    parser.add_argument("--report-only", action="store_true", help="skip training: report on --sweep-dir")
+    parser.add_argument("--dry-run", action="store_true", help="print the training command and stop")
+    args = parser.parse_args(argv)
+
+    name = args.name or ("fusion_study_quick" if args.quick else "fusion_study")
+    stamp = dt.datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
+    sweep_dir = (args.sweep_dir or SWEEPS / name / stamp).resolve()
+    results_dir = (args.results_dir or RESULTS / name).resolve()
+    command = train_command(sweep_dir, args.seeds, args.quick, extra)
+    if args.dry_run:
+        print(" ".join(command))
+        return 0
+    if args.report_only:
+        if args.sweep_dir is None:
+            parser.error("--report-only needs --sweep-dir")
+    else:
+        print(f"[study] training: {' '.join(command)}", flush=True)
+        done = subprocess.run(command, cwd=REPO)
+        # fusionvo.train records a failed job in its metrics.json and goes on; a non-zero exit here
+        # means the sweep itself could not run (bad override, ...), so there is nothing to report.
+        if done.returncode != 0 and not any(sweep_dir.glob("*/metrics.json")):
+            print(f"[study] fusionvo.train exited with {done.returncode} and wrote no job: stopping", file=sys.stderr)
+            return done.returncode
+
+    from fusionvo.report import make_report
+
+    make_report(sweep_dir)
+    provenance = {
+        "name": name,
+        "command": command if not args.report_only else None,
+        "sweep_dir": str(sweep_dir),
+        "seeds": args.seeds,
+        "quick": args.quick,
+        "commit": git_commit(),
+        "date": stamp,
+    }
+    written = publish(sweep_dir, results_dir, provenance)
+    print(f"[study] published {len(written)} files to {results_dir}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

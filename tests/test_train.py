@@ -1,0 +1,306 @@
+"""End-to-end training on a tiny generated dataset: every fusion, multiruns, resume after SIGKILL,
+DDP on CPU, determinism, dashboards, the non-finite guard and the config errors."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from conftest import TINY_SIZE, compose_train, run_train_cli, tiny_train_overrides
+
+from fusionvo.train import build_system, build_trainer, train
+
+FUSIONS = ("rgb", "depth", "early", "late", "middle", "mlf")
+LOSS_TERMS = ("train/loss", "train/photometric", "train/geometric", "train/smoothness", "train/regulariser")
+
+
+def read_csv_metrics(run_dir: Path) -> list[dict[str, str]]:
+    with open(run_dir / "csv" / "metrics.csv") as f:
+        return list(csv.DictReader(f))
+
+
+def losses_by_step(run_dir: Path) -> dict[int, float]:
+    return {int(r["step"]): float(r["train/loss"]) for r in read_csv_metrics(run_dir) if r.get("train/loss")}
+
+
+def load_metrics(run_dir: Path) -> dict:
+    return json.loads((run_dir / "metrics.json").read_text())
+
+
+def state_dict_of(ckpt: Path) -> dict[str, torch.Tensor]:
+    return torch.load(ckpt, map_location="cpu", weights_only=False)["state_dict"]
+
+
+# ------------------------------------------------------------------------------- every fusion
+
+
+@pytest.mark.parametrize("fusion", FUSIONS)
+def test_each_fusion_trains_validates_tests_and_writes_the_run_dir(fusion: str, tiny_dataset: Path,
+                                                                   tmp_path: Path) -> None:
+    from fusionvo.checkpoint import load_model_checkpoint
+    from fusionvo.geometry import invert_transform, pose_vec_to_mat
+    from fusionvo.trajectory import load_kitti_poses
+
+    run_dir = tmp_path / fusion
+    cfg = compose_train([*tiny_train_overrides(tiny_dataset, max_steps=1), f"fusion={fusion}"], run_dir=run_dir)
+    payload = train(cfg)
+
+    metrics = load_metrics(run_dir)
+    assert metrics["status"] == "ok" and metrics["error"] is None and metrics["fusion"] == fusion
+    assert metrics["best_val"]["step"] == 1 and metrics["best_val"]["epoch"] == 0
+    assert math.isfinite(metrics["best_val"]["average"]["ate_rmse"])
+    test = metrics["test"]
+    assert set(test) == {"04", "average"}
+    for key in ("ate_rmse", "rpe_trans", "rpe_rot"):
+        assert math.isfinite(test["04"][key]) and test["average"][key] == pytest.approx(test["04"][key])
+    assert test["04"]["t_rel"] is None  # 8 frames (~8 m) hold no 100 m sub-sequence: NaN -> null
+    assert set(metrics["baseline_straight"]) == {"04", "average"}
+    assert metrics["train_seconds"] > 0 and payload["fusion"] == fusion
+
+    poses, _ = load_kitti_poses(run_dir / "trajectories" / "04.txt")
+    assert poses.shape == (8, 4, 4) and np.isfinite(poses).all()
+    assert np.allclose(poses[0], np.eye(4))
+    assert (run_dir / "plots" / "trajectory_04.png").stat().st_size > 0
+    assert (run_dir / "config.yaml").is_file()
+
+    rows = read_csv_metrics(run_dir)
+    logged = {k for r in rows for k, v in r.items() if v}
+    assert set(LOSS_TERMS) <= logged
+    assert {"val/t_rel_avg", "val/ate_rmse_avg", "val/ate_rmse/03", "test/ate_rmse/04", "lr-Adam"} <= logged
+    step0 = next(r for r in rows if r.get("train/loss"))
+    assert all(math.isfinite(float(step0[k])) for k in LOSS_TERMS)
+    assert (float(step0["train/regulariser"]) != 0.0) == (fusion == "mlf")  # the CE regulariser: mlf only
+    assert any(k.startswith("exchange/") for k in logged) == (fusion == "mlf")
+    images = {p.name.rsplit("_", 1)[0] for p in (run_dir / "csv" / "images").glob("*.png")}
+    assert {"train_input", "train_disparity", "train_warped_prev", "train_automask", "val_input",
+            "val_disparity"} <= images
+
+    # best.ckpt rebuilds both nets without Hydra and reproduces the written trajectory's first motion
+    best = run_dir / "checkpoints" / "best.ckpt"
+    assert best.is_file() and (run_dir / "checkpoints" / "last.ckpt").is_file()
+    depth_net, pose_net, meta = load_model_checkpoint(best)
+    assert meta["pose_net"]["name"] == fusion and meta["image_size"] == list(TINY_SIZE)
+    from fusionvo.data import KittiOdometryDataModule
+
+    dm = KittiOdometryDataModule(tiny_dataset, *TINY_SIZE, num_workers=0, cache_images=False)
+    dm.setup("test")
+    pair = dm.eval_dataset("test")[0]
+    frames = torch.as_tensor(pair["frames"])[None]
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+        disp = depth_net(frames.flatten(0, 1)).disp[0]
+        vec = pose_net(frames[:, 0], frames[:, 1], disp[:1], disp[1:])
+    motion = invert_transform(pose_vec_to_mat(vec.float(), pose_net.rotation))[0].double().numpy()
+    np.testing.assert_allclose(motion, poses[1], atol=2e-3)
+
+
+def test_nonfinite_loss_skips_the_step_and_training_goes_on(tiny_dataset: Path, tmp_path: Path) -> None:
+    from lightning.pytorch.callbacks import Callback
+
+    class Snapshots(Callback):
+        def __init__(self) -> None:
+            self.weights: list[torch.Tensor] = []
+
+        def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+            self.weights.append(torch.cat([p.detach().flatten().clone() for p in pl_module.parameters()]))
+
+    overrides = [*tiny_train_overrides(tiny_dataset, max_steps=3), "fusion=rgb", "debug_nan_steps=[1]",
+                 "trainer.limit_val_batches=0", "test=false"]
+    cfg = compose_train(overrides, run_dir=tmp_path)
+    system = build_system(cfg, run_dir=tmp_path)
+    trainer = build_trainer(cfg)
+    snapshots = Snapshots()
+    trainer.callbacks.append(snapshots)
+    from hydra.utils import instantiate
+
+    trainer.fit(system, datamodule=instantiate(cfg.data))
+
+    assert trainer.global_step == 3
+    w0, w1, w2 = snapshots.weights
+    assert torch.equal(w0, w1)  # the NaN step changed nothing
+    assert not torch.equal(w1, w2)  # the next one trained again
+    adam_steps = {int(s["step"]) for s in trainer.optimizers[0].state.values()}
+    assert adam_steps == {2}  # Adam's moments saw two updates, not three
+    skipped = [float(r["train/skipped_steps"]) for r in read_csv_metrics(tmp_path) if r.get("train/skipped_steps")]
+    assert skipped == [0.0, 1.0, 1.0]
+    assert torch.isfinite(w2).all()
+
+
+def test_a_nonfinite_streak_stops_a_single_run_with_a_clear_message(tiny_dataset: Path, tmp_path: Path) -> None:
+    run_dir = tmp_path / "run"
+    args = [*tiny_train_overrides(tiny_dataset, max_steps=4), "fusion=rgb", "debug_nan_steps=[0,1,2,3]",
+            "callbacks.nonfinite_guard.max_nonfinite_steps=2", f"hydra.run.dir={run_dir}"]
+    result = run_train_cli(args, cwd=tmp_path)
+    assert result.returncode == 1, result.stderr[-2000:]
+    last = result.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: training stopped: 2 consecutive training steps had a non-finite")
+    metrics = load_metrics(run_dir)
+    assert metrics["status"] == "failed" and "NonFiniteLossError" in metrics["error"]
+
+
+# ---------------------------------------------------------------------------------- multirun
+
+
+def test_multirun_records_every_job_and_a_failure_does_not_stop_the_others(tiny_multirun: Path) -> None:
+    jobs = sorted((p for p in tiny_multirun.iterdir() if p.is_dir() and p.name.isdigit()), key=lambda p: int(p.name))
+    assert len(jobs) == 4
+    seen = set()
+    for job in jobs:
+        metrics = load_metrics(job)
+        overrides = (job / ".hydra" / "overrides.yaml").read_text()
+        failed = "debug_nan_steps=[0]" in overrides
+        seen.add((metrics["fusion"], failed))
+        if failed:
+            assert metrics["status"] == "failed"
+            assert "NonFiniteLossError" in metrics["error"] and "consecutive" in metrics["error"]
+            assert metrics["test"] is None
+        else:
+            assert metrics["status"] == "ok" and metrics["error"] is None
+            assert math.isfinite(metrics["test"]["average"]["ate_rmse"])
+            assert (job / "trajectories" / "04.txt").is_file()
+        assert (job / ".hydra" / "config.yaml").is_file()
+    assert seen == {("rgb", False), ("rgb", True), ("mlf", False), ("mlf", True)}
+
+
+# ------------------------------------------------------------------- resume, determinism, DDP
+
+
+def _resume_overrides(root: Path) -> list[str]:
+    # 3 batches per epoch, 6 steps = 2 epochs, last.ckpt every 2 steps (step 2 is mid-epoch 0)
+    return [*tiny_train_overrides(root, max_steps=6), "fusion=rgb", "trainer.limit_train_batches=3",
+            "trainer.limit_val_batches=0", "test=false", "model.log_images_every_n_steps=0"]
+
+
+@pytest.fixture(scope="module")
+def resume_runs(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """unbroken: a full run; killed: the same run SIGKILLed after its first last.ckpt; resumed: the
+    killed run continued from that last.ckpt in a fresh run directory."""
+    base = tmp_path_factory.mktemp("resume")
+    dirs = {name: base / name for name in ("unbroken", "killed", "resumed")}
+    overrides = _resume_overrides(tiny_dataset)
+    result = run_train_cli([*overrides, f"hydra.run.dir={dirs['unbroken']}"], cwd=base)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "fusionvo.train", *overrides, f"hydra.run.dir={dirs['killed']}"],
+                            cwd=base, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    last = dirs["killed"] / "checkpoints" / "last.ckpt"
+    deadline = time.monotonic() + 240
+    while not last.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL, "the run ended before it could be killed"
+    killed_at = torch.load(last, map_location="cpu", weights_only=False)["global_step"]
+    assert 0 < killed_at < 6
+
+    result = run_train_cli([*overrides, f"ckpt_path={last}", f"hydra.run.dir={dirs['resumed']}"], cwd=base)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+    return dirs
+
+
+def test_run_killed_mid_epoch_and_resumed_ends_with_the_same_weights(resume_runs: dict[str, Path]) -> None:
+    killed = torch.load(resume_runs["killed"] / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
+    assert killed["loops"]["fit_loop"]["epoch_loop.batch_progress"]["current"]["completed"] % 3 != 0  # mid-epoch
+    unbroken = torch.load(resume_runs["unbroken"] / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
+    resumed = torch.load(resume_runs["resumed"] / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
+    assert unbroken["global_step"] == resumed["global_step"] == 6 and resumed["epoch"] == unbroken["epoch"]
+    assert unbroken["state_dict"].keys() == resumed["state_dict"].keys()
+    for key, value in unbroken["state_dict"].items():
+        assert torch.equal(value, resumed["state_dict"][key]), key
+    for a, b in zip(unbroken["optimizer_states"][0]["state"].values(), resumed["optimizer_states"][0]["state"].values()):
+        assert torch.equal(a["exp_avg"], b["exp_avg"]) and torch.equal(a["exp_avg_sq"], b["exp_avg_sq"])
+
+
+def test_fixed_seed_gives_identical_losses(resume_runs: dict[str, Path]) -> None:
+    unbroken = losses_by_step(resume_runs["unbroken"])
+    killed = losses_by_step(resume_runs["killed"])  # an independent run of the same config
+    resumed = losses_by_step(resume_runs["resumed"])
+    assert sorted(unbroken) == list(range(6))
+    assert len(killed) >= 2 and len(set(unbroken.values())) == 6
+    for step, loss in killed.items():
+        assert loss == unbroken[step], step  # bit-identical, not approximately equal
+    assert min(resumed) <= 3 and max(resumed) == 5
+    for step, loss in resumed.items():
+        assert loss == unbroken[step], step
+
+
+def test_ddp_cpu_gives_the_same_test_metrics_as_one_process(resume_runs: dict[str, Path], tiny_dataset: Path,
+                                                           tmp_path: Path) -> None:
+    ckpt = resume_runs["unbroken"] / "checkpoints" / "last.ckpt"
+    common = [*tiny_train_overrides(tiny_dataset), "fusion=rgb", "train=false", f"ckpt_path={ckpt}",
+              "trainer.precision=32-true"]
+    single, ddp = tmp_path / "single", tmp_path / "ddp"
+    result = run_train_cli([*common, f"hydra.run.dir={single}"], cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-2000:]
+    result = run_train_cli([*common, "trainer=ddp_cpu", f"hydra.run.dir={ddp}"], cwd=tmp_path)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+    one, two = load_metrics(single), load_metrics(ddp)
+    assert one["status"] == two["status"] == "ok"
+    for seq in ("04", "average"):
+        for key in ("ate_rmse", "rpe_trans", "rpe_rot"):
+            assert two["test"][seq][key] == pytest.approx(one["test"][seq][key], rel=1e-4, abs=1e-7), (seq, key)
+    np.testing.assert_allclose(np.loadtxt(ddp / "trajectories" / "04.txt"),
+                               np.loadtxt(single / "trajectories" / "04.txt"), atol=1e-5)
+
+
+# ---------------------------------------------------------------------------- dashboards, sweeps
+
+
+def test_every_dashboard_writes_into_the_run_dir(tiny_dataset: Path, tmp_path: Path) -> None:
+    overrides = [*tiny_train_overrides(tiny_dataset, max_steps=1), "fusion=rgb", "logger=many", "test=false"]
+    train(compose_train(overrides, run_dir=tmp_path))
+    assert (tmp_path / "csv" / "metrics.csv").is_file()
+    assert list((tmp_path / "tensorboard").glob("events.out.tfevents.*"))
+    runs = list((tmp_path / "wandb").glob("offline-run-*"))
+    assert len(runs) == 1 and list(runs[0].glob("run-*.wandb"))
+    config = (runs[0] / "files" / "config.yaml").read_text()
+    assert "fusion" in config and "rgb" in config  # the composed config was uploaded
+
+
+def test_optuna_sweep_through_the_submitit_local_launcher(tiny_dataset: Path, tmp_path: Path) -> None:
+    sweep_dir = tmp_path / "sweep"
+    args = ["hparams_search=mlf_optuna", "hydra/launcher=local", "hydra.sweeper.n_trials=2",
+            "optimized_metric=ate_rmse", *tiny_train_overrides(tiny_dataset, max_steps=1), "test=false",
+            "model.log_images_every_n_steps=0", f"hydra.sweep.dir={sweep_dir}"]
+    result = run_train_cli(args, cwd=tmp_path, timeout=400)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    from omegaconf import OmegaConf
+
+    results = OmegaConf.load(sweep_dir / "optimization_results.yaml")
+    assert set(results.best_params) == {"model.loss.lambda_gc", "model.loss.lambda_smooth", "fusion.lambda_reg",
+                                        "model.loss.alpha", "fusion.pose_net.threshold"}
+    values = []
+    for job in ("0", "1"):
+        metrics = load_metrics(sweep_dir / job)
+        assert metrics["status"] == "ok" and metrics["fusion"] == "mlf"
+        values.append(metrics["best_val"]["average"]["ate_rmse"])
+    assert results.best_value == pytest.approx(min(values))
+    assert list((sweep_dir / ".submitit").iterdir())  # the jobs went through submitit
+
+
+# ---------------------------------------------------------------------------- config errors
+
+
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (["fusion=rgbd"], "error: unknown fusion option 'rgbd'"),
+        (["data.height=100"], "error: data.height=100: expected a positive multiple of 32"),
+        (["data=kitti", "data.root=/nonexistent/kitti"], "error: data.root='/nonexistent/kitti': not a directory"),
+    ],
+)
+def test_config_errors_are_one_line_and_exit_code_2(args: list[str], message: str, tmp_path: Path) -> None:
+    result = run_train_cli([*args, f"hydra.run.dir={tmp_path / 'run'}"], cwd=tmp_path, timeout=120)
+    assert result.returncode == 2, result.stdout[-2000:] + result.stderr[-2000:]
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(message), result.stderr
