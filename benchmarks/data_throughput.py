@@ -7,7 +7,9 @@
 For each case the loader runs with ``--workers`` processes (default 2) and the figures are:
 ``loader``: snippets/s delivered by the DataLoader (decode, resize, flip, collate in workers);
 ``+finish``: the same including the batch finishing that Lightning runs in the main process
-(``on_after_batch_transfer``: colour jitter and pyramid; on the GPU in a GPU run, on the CPU here).
+(``on_after_batch_transfer``: colour jitter and pyramid; on the GPU in a GPU run, on the CPU here);
+``worker CPU ms/snippet``: CPU time a worker spends per snippet, which does not depend on how busy
+the machine is (the measured rates do: the load average is printed with them).
 The target is >= 60 snippets/s at 192x640.
 """
 
@@ -51,19 +53,31 @@ def generate(out: Path, size: tuple[int, int], frames: int, sequences: int) -> t
     return root, None if reused else sequences * frames / elapsed
 
 
-def throughput(root: Path, size: tuple[int, int], cache: bool, args: argparse.Namespace) -> tuple[float, float]:
-    """(loader snippets/s, loader + finishing snippets/s) over ``args.batches`` batches after warm-up."""
+def cpu_ms_per_snippet(dm: KittiOdometryDataModule, count: int = 24) -> float:
+    """CPU time one snippet costs a worker (decode, resize, flip, to tensor), in ms; independent of the load."""
+    dataset = dm.train_dataset()
+    dataset[0]
+    start = time.process_time()
+    for i in range(count):
+        dataset[(i * 7) % len(dataset)]
+    return (time.process_time() - start) / count * 1e3
+
+
+def throughput(root: Path, size: tuple[int, int], cache: bool, args: argparse.Namespace) -> tuple[float, float, float]:
+    """(loader snippets/s, loader + finishing snippets/s over ``args.batches`` batches after warm-up,
+    worker CPU ms per snippet)."""
     dm = KittiOdometryDataModule(root, height=size[0], width=size[1], batch_size=args.batch_size,
                                  num_workers=args.workers, train_sequences=None, val_sequences=[],
                                  test_sequences=[], cache_images=cache, seed=0, pin_memory=False)
     dm.setup("fit")
+    cpu_ms = cpu_ms_per_snippet(dm)
     loader = dm.train_dataloader()
 
-    def batches():
+    def batches(loader):
         while True:  # several epochs when the set is small, as in training
             yield from loader
 
-    stream = batches()
+    stream = batches(loader)
     for _ in range(args.warmup):
         next(stream)
     start = time.perf_counter()
@@ -75,7 +89,7 @@ def throughput(root: Path, size: tuple[int, int], cache: bool, args: argparse.Na
     finish_time = time.perf_counter() - start
     snippets = args.batches * args.batch_size
     del stream, loader
-    return snippets / loader_time, snippets / (loader_time + finish_time)
+    return snippets / loader_time, snippets / (loader_time + finish_time), cpu_ms
 
 
 def main() -> None:
@@ -110,18 +124,22 @@ def main() -> None:
 
         table = Table(title=f"training DataLoader, {args.workers} workers, batch {args.batch_size}, "
                             f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
-        for column in ("stored", "input", "cache", "loader snippets/s", "+finish snippets/s", "loader / target"):
+        columns = ("stored", "input", "cache", "loader snippets/s", "+finish snippets/s", "loader / target",
+                   "worker CPU ms/snippet", "idle-capacity snippets/s")
+        for column in columns:
             table.add_column(column, justify="right")
         for root, stored, size, cache in cases:
-            loader_rate, finished_rate = throughput(root, size, cache, args)
+            loader_rate, finished_rate, cpu_ms = throughput(root, size, cache, args)
             ratio = f"{loader_rate / TARGET:.2f}x" if size == (192, 640) else "-"
             table.add_row(f"{stored[0]}x{stored[1]}", f"{size[0]}x{size[1]}", "yes" if cache else "no",
-                          f"{loader_rate:.0f}", f"{finished_rate:.0f}", ratio)
+                          f"{loader_rate:.0f}", f"{finished_rate:.0f}", ratio, f"{cpu_ms:.1f}",
+                          f"{args.workers * 1000 / cpu_ms:.0f}")
         console.print(table)
         for stored, fps in gen_rows:
             text = "reused (not timed)" if fps is None else f"{fps:.1f} frames/s"
             console.print(f"generator at {stored[0]}x{stored[1]} (default settings, workers=2): {text}")
-        console.print(f"target: >= {TARGET:.0f} snippets/s at 192x640 (loader / target above)")
+        console.print(f"target: >= {TARGET:.0f} snippets/s at 192x640 (loader / target above); idle capacity = "
+                      f"{args.workers} workers / worker CPU time, what {args.workers} free cores would deliver")
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ import torch.nn.functional as F
 from fusionvo.checkpoint import build_checkpoint_meta, load_model_checkpoint, save_model_checkpoint
 from fusionvo.convert import (
     MLFVO_VARIANTS,
+    apply_plan,
     convert_mlfvo,
     main,
     mlfvo_pose_kwargs,
@@ -40,7 +41,7 @@ def _listing(path: Path) -> dict[str, tuple[int, ...]]:
 
 
 def _random_state(listing: dict[str, tuple[int, ...]], seed: int, height: int = H, width: int = W):
-    """Random tensors for a key listing, fc1 inputs resized to ``height``×``width``; γ of bn2 partly tiny."""
+    """Random tensors for a key listing; fc1 inputs resized to ``height``×``width``; some bn2 γ tiny."""
     g = torch.Generator().manual_seed(seed)
     fc_in = 512 * (height // 32) * (width // 32)
     state = {}
@@ -68,7 +69,11 @@ def _random_state(listing: dict[str, tuple[int, ...]], seed: int, height: int = 
 def _write_release(directory: Path, variant: str, seed: int = 0) -> dict[str, dict]:
     directory.mkdir(parents=True, exist_ok=True)
     files = {
-        "encoder.pth": {**_random_state(_listing(REFERENCE / "monodepth2_encoder.tsv"), seed), "height": H, "width": W},
+        "encoder.pth": {
+            **_random_state(_listing(REFERENCE / "monodepth2_encoder.tsv"), seed),
+            "height": H,
+            "width": W,
+        },
         "depth.pth": _random_state(_listing(REFERENCE / "monodepth2_depth_decoder.tsv"), seed + 1),
         "pose.pth": _random_state(_listing(POSE_TSV[variant]), seed + 2),
     }
@@ -106,29 +111,6 @@ def test_depth_plan_covers_the_monodepth2_listing():
         assert source[plan[ours][0]] == tuple(value.shape), ours
 
 
-# ------------------------------------------------------------------------------ the conversion
-@pytest.mark.parametrize("variant", list(MLFVO_VARIANTS))
-def test_cli_converts_every_tensor(tmp_path, variant):
-    files = _write_release(tmp_path / "release", variant)
-    out = tmp_path / "model.ckpt"
-    main(["from=mlfvo", f"src={tmp_path / 'release'}", f"out={out}", f"variant={variant}"])
-    depth_net, pose_net, meta = load_model_checkpoint(out)
-    name, scale = MLFVO_VARIANTS[variant]
-    assert meta["pose_net"]["name"] == name and meta["image_size"] == [H, W]
-    assert meta["source"] == {"format": "mlfvo", "variant": variant}
-    assert (pose_net.rotation, pose_net.output_scale, pose_net.depth_channels) == ("euler", scale, 3)
-    assert not pose_net.normalize_rgb and pose_net.temporal_order
-    # every tensor of ours equals its source tensor(s)
-    pose_source, plan = files["pose.pth"], mlfvo_pose_plan(variant, pose_net)
-    for key, value in pose_net.state_dict().items():
-        expected = torch.cat([pose_source[k] for k in plan[key]]) if len(plan[key]) > 1 else pose_source[plan[key][0]]
-        assert torch.equal(value, expected), key
-    depth_source = {**files["encoder.pth"], **files["depth.pth"]}
-    depth_plan = monodepth2_depth_plan(depth_net)
-    for key, value in depth_net.state_dict().items():
-        assert torch.equal(value, depth_source[depth_plan[key][0]]), key
-
-
 def _bn(x, state, prefix):
     return F.batch_norm(
         x, state[f"{prefix}.running_mean"], state[f"{prefix}.running_var"],
@@ -144,7 +126,10 @@ def _reference_encoder(streams, state, conv_key, bn_key, exchange_threshold=None
         for block in range(2):
             p = f"layer{layer}.{block}"
             stride = 2 if layer > 1 and block == 0 else 1
-            out = [F.conv2d(x, state[conv_key(f"{p}.conv1", k)], stride=stride, padding=1) for k, x in enumerate(xs)]
+            out = [
+                F.conv2d(x, state[conv_key(f"{p}.conv1", k)], stride=stride, padding=1)
+                for k, x in enumerate(xs)
+            ]
             out = [F.relu(_bn(o, state, bn_key(f"{p}.bn1", k))) for k, o in enumerate(out)]
             out = [F.conv2d(o, state[conv_key(f"{p}.conv2", k)], padding=1) for k, o in enumerate(out)]
             out = [_bn(o, state, bn_key(f"{p}.bn2", k)) for k, o in enumerate(out)]
@@ -156,7 +141,11 @@ def _reference_encoder(streams, state, conv_key, bn_key, exchange_threshold=None
                 ]
             if layer > 1 and block == 0:
                 xs = [
-                    _bn(F.conv2d(x, state[conv_key(f"{p}.downsample.0", k)], stride=2), state, bn_key(f"{p}.downsample.1", k))
+                    _bn(
+                        F.conv2d(x, state[conv_key(f"{p}.downsample.0", k)], stride=2),
+                        state,
+                        bn_key(f"{p}.downsample.1", k),
+                    )
                     for k, x in enumerate(xs)
                 ]
             xs = [F.relu(o + x) for o, x in zip(out, xs)]
@@ -176,6 +165,7 @@ def _reference_head(x, state, fc):
 def _reference_pose(variant, state, rgb_pair, disp_pair):
     """The release's pose output ``(t, r)`` for the pair ``[I_prev, I_cur]``, before inversion."""
     scale = MLFVO_VARIANTS[variant][1]
+
     def parallel_conv(name, k):
         kind = "conv7x7" if name == "conv1" else "conv1x1" if name.endswith("downsample.0") else "conv3x3"
         return f"{name}.{kind}_{k}.weight"
@@ -186,7 +176,9 @@ def _reference_pose(variant, state, rgb_pair, disp_pair):
         )
         heads = [_reference_head(f, state, lambda n: f"{n}.module") for f in feats]
     elif variant == "early":
-        (feat,) = _reference_encoder([torch.cat([rgb_pair, disp_pair], 1)], state, lambda n, k: f"{n}.weight", lambda n, k: n)
+        (feat,) = _reference_encoder(
+            [torch.cat([rgb_pair, disp_pair], 1)], state, lambda n, k: f"{n}.weight", lambda n, k: n
+        )
         t, r = _reference_head(feat, state, lambda n: n)
         return scale * t, scale * r
     else:
@@ -201,18 +193,42 @@ def _reference_pose(variant, state, rgb_pair, disp_pair):
     return tuple(scale * (w[0] * heads[0][i] + w[1] * heads[1][i]) for i in range(2))
 
 
+# ------------------------------------------------------------------------------ the conversion
 @pytest.mark.parametrize("variant", list(MLFVO_VARIANTS))
-def test_converted_nets_compute_what_the_release_computes(tmp_path, variant):
-    files = _write_release(tmp_path, variant, seed=5)
-    depth_net, pose_net, _ = convert_mlfvo(tmp_path, variant)
+def test_conversion_fills_every_tensor_and_computes_what_the_release_computes(tmp_path, variant):
+    files = _write_release(tmp_path / "release", variant, seed=5)
+    if variant == "multi_layer":  # through the CLI and a saved checkpoint (the others in memory, faster)
+        out = tmp_path / "model.ckpt"
+        main(["from=mlfvo", f"src={tmp_path / 'release'}", f"out={out}", f"variant={variant}"])
+        depth_net, pose_net, meta = load_model_checkpoint(out)
+    else:
+        depth_net, pose_net, meta = convert_mlfvo(tmp_path / "release", variant)
+    name, scale = MLFVO_VARIANTS[variant]
+    assert meta["pose_net"]["name"] == name and meta["image_size"] == [H, W]
+    assert meta["source"] == {"format": "mlfvo", "variant": variant}
+    assert (pose_net.rotation, pose_net.output_scale, pose_net.depth_channels) == ("euler", scale, 3)
+    assert not pose_net.normalize_rgb and pose_net.temporal_order
+    # every tensor of ours equals its source tensor(s)
+    pose_source, plan = files["pose.pth"], mlfvo_pose_plan(variant, pose_net)
+    for key, value in pose_net.state_dict().items():
+        expected = (
+            torch.cat([pose_source[k] for k in plan[key]])
+            if len(plan[key]) > 1
+            else pose_source[plan[key][0]]
+        )
+        assert torch.equal(value, expected), key
+    depth_source = {**files["encoder.pth"], **files["depth.pth"]}
+    depth_plan = monodepth2_depth_plan(depth_net)
+    for key, value in depth_net.state_dict().items():
+        assert torch.equal(value, depth_source[depth_plan[key][0]]), key
+    # and the converted pose net computes the release's output for the pair [I_prev, I_cur]
     g = torch.Generator().manual_seed(0)
     prev, cur = torch.rand(2, 1, 3, H, W, generator=g)
     with torch.no_grad():
         disp_prev, disp_cur = depth_net(prev).disp[0], depth_net(cur).disp[0]
-        # depth: Monodepth2 encoder normalises, decoder's scale-0 head is a sigmoid of decoder.10
         pose = pose_net(prev, cur, disp_prev, disp_cur)  # target = I_prev, source = I_cur
         t, r = _reference_pose(
-            variant, files["pose.pth"], torch.cat([prev, cur], 1),
+            variant, pose_source, torch.cat([prev, cur], 1),
             torch.cat([disp_prev.repeat(1, 3, 1, 1), disp_cur.repeat(1, 3, 1, 1)], 1),
         )  # fmt: skip
         exchanged = pose_net.exchange_fractions()
@@ -221,12 +237,17 @@ def test_converted_nets_compute_what_the_release_computes(tmp_path, variant):
         assert 0.05 < sum(exchanged.values()) / len(exchanged) < 0.3  # the exchange path really ran
 
 
-def test_depth_conversion_matches_a_functional_monodepth2(tmp_path):
-    files = _write_release(tmp_path, "early", seed=2)
-    depth_net, _, _ = convert_mlfvo(tmp_path, "early")
-    enc, dec = files["encoder.pth"], files["depth.pth"]
+def test_depth_conversion_matches_a_functional_monodepth2():
+    enc = _random_state(_listing(REFERENCE / "monodepth2_encoder.tsv"), 2)
+    dec = _random_state(_listing(REFERENCE / "monodepth2_depth_decoder.tsv"), 3)
+    depth_net = DepthNet().eval()
+    plan = monodepth2_depth_plan(depth_net)
+    depth_net.load_state_dict(
+        apply_plan(plan, {**enc, **dec}, "test", ignored=("encoder.fc.weight", "encoder.fc.bias"))
+    )
     image = torch.rand(1, 3, H, W, generator=torch.Generator().manual_seed(1))
-    (feat0,) = _reference_encoder([(image - 0.45) / 0.225], {k[8:]: v for k, v in enc.items() if k.startswith("encoder.")},
+    trunk_state = {k[8:]: v for k, v in enc.items() if k.startswith("encoder.")}
+    (feat0,) = _reference_encoder([(image - 0.45) / 0.225], trunk_state,
                                   lambda n, k: f"{n}.weight", lambda n, k: n)  # fmt: skip
     with torch.no_grad():
         ours = depth_net(image)
@@ -234,7 +255,11 @@ def test_depth_conversion_matches_a_functional_monodepth2(tmp_path):
     torch.testing.assert_close(feats[-1].flatten(1), feat0, rtol=1e-4, atol=1e-6)
 
     def conv(x, i, inner=".conv"):
-        return F.conv2d(F.pad(x, (1, 1, 1, 1), mode="reflect"), dec[f"decoder.{i}{inner}.conv.weight"], dec[f"decoder.{i}{inner}.conv.bias"])
+        return F.conv2d(
+            F.pad(x, (1, 1, 1, 1), mode="reflect"),
+            dec[f"decoder.{i}{inner}.conv.weight"],
+            dec[f"decoder.{i}{inner}.conv.bias"],
+        )
 
     x, disps = feats[-1], {}
     for level in range(4, -1, -1):
@@ -252,7 +277,7 @@ def test_depth_conversion_matches_a_functional_monodepth2(tmp_path):
 # ------------------------------------------------------------------------------- wrong files
 def test_wrong_release_files_name_the_first_offending_key(tmp_path):
     _write_release(tmp_path, "early")
-    with pytest.raises(ValueError, match=r"pose.pth: missing key 'conv1.module.weight'"):
+    with pytest.raises(ValueError, match=r"pose.pth: missing key 'conv1.module.weight'.*another variant"):
         convert_mlfvo(tmp_path, "multi_layer")  # the early net's file given as multi-layer
     pose = torch.load(tmp_path / "pose.pth")
     pose["fc4.weight"] = torch.zeros(1)
@@ -302,7 +327,8 @@ def test_checkpoint_round_trip_and_lightning_layout(tmp_path):
     plain = torch.load(path)
     lightning = {
         "state_dict": {**plain["state_dict"], "loss.ssim.kernel": torch.ones(3)},
-        "fusionvo": meta, "epoch": 3, "global_step": 12, "optimizer_states": [], "pytorch-lightning_version": "2.6.0",
+        "fusionvo": meta, "epoch": 3, "global_step": 12, "optimizer_states": [],
+        "pytorch-lightning_version": "2.6.0",
     }  # fmt: skip
     torch.save(lightning, tmp_path / "last.ckpt")
     _, pose3, _ = load_model_checkpoint(tmp_path / "last.ckpt")
@@ -324,7 +350,7 @@ def test_checkpoint_errors(tmp_path):
     with pytest.raises(ValueError, match=r"missing.ckpt \(pose_net\): missing key 'alpha'"):
         load_model_checkpoint(tmp_path / "missing.ckpt")
     checkpoint = torch.load(path)
-    checkpoint["fusionvo"]["pose_net"]["name"] = "early"  # weights of another net
+    checkpoint["fusionvo"]["pose_net"] = {"name": "early", "height": H, "width": W}  # weights of another net
     torch.save(checkpoint, tmp_path / "other.ckpt")
     with pytest.raises(ValueError, match=r"other.ckpt \(pose_net\): missing key 'encoder.bn1.weight'"):
         load_model_checkpoint(tmp_path / "other.ckpt")

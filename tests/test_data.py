@@ -485,8 +485,9 @@ def test_prepare_data_generates_once_then_reuses(tmp_path: Path) -> None:
     fields = {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()}  # as Hydra passes it
     root = tmp_path / "synthetic_64x192"
     dm = KittiOdometryDataModule(root, height=H, width=W, batch_size=2, num_workers=0, synthetic=fields)
-    with pytest.raises(FileNotFoundError, match="prepare_data"):
-        dm.setup("fit")  # nothing generated yet
+    assert dm.split_names("test") == ["01"] and not dm.val_is_test  # known before generation
+    with pytest.raises(FileNotFoundError, match="not generated yet; call prepare_data"):
+        dm.setup("fit")
     dm.prepare_data()
     fingerprint = root / "fingerprint.txt"
     assert fingerprint.read_text().strip() == dataset_fingerprint(cfg)

@@ -155,7 +155,9 @@ def test_late_fusion_mixes_the_two_streams_by_softmax_alpha():
         rgb_alone = net.rgb_regressor(net.rgb_encoder(net.rgb_pair(*frames[:2]))[-1].flatten(1)) * 0.01
         torch.testing.assert_close(only_rgb, rgb_alone)
         net.alpha.zero_()
-        depth_alone = net.depth_regressor(net.depth_encoder(net.depth_pair(*frames[2:]))[-1].flatten(1)) * 0.01
+        depth_alone = (
+            net.depth_regressor(net.depth_encoder(net.depth_pair(*frames[2:]))[-1].flatten(1)) * 0.01
+        )
         torch.testing.assert_close(net(*frames), 0.5 * (rgb_alone + depth_alone))
 
 
@@ -258,15 +260,21 @@ def test_mlf_exchangeable_scales_and_fractions():
     assert sum(fractions.values()) == pytest.approx(12 / 64)
     # the regulariser's γ are views: their gradient reaches the BN weights of both streams
     sum(s.abs().sum() for s in net.exchangeable_bn_scales()).backward()
-    assert float(first_bn[0].weight.grad[:32].abs().sum()) > 0 and float(first_bn[0].weight.grad[32:].abs().sum()) == 0
-    assert float(first_bn[1].weight.grad[32:].abs().sum()) > 0 and float(first_bn[1].weight.grad[:32].abs().sum()) == 0
+    assert (
+        float(first_bn[0].weight.grad[:32].abs().sum()) > 0
+        and float(first_bn[0].weight.grad[32:].abs().sum()) == 0
+    )
+    assert (
+        float(first_bn[1].weight.grad[32:].abs().sum()) > 0
+        and float(first_bn[1].weight.grad[:32].abs().sum()) == 0
+    )
     for name in ("rgb", "early", "late", "middle"):
         assert build_pose_net(name, height=H, width=W).exchangeable_bn_scales() == []
 
 
 # ------------------------------------------------------------------------- ImageNet (torchvision)
 def _torchvision_state(with_counters: bool = True) -> dict[str, torch.Tensor]:
-    """A torchvision resnet18 state dict (keys and shapes from the Monodepth2 encoder listing, random values)."""
+    """A torchvision resnet18 state dict: keys/shapes of the Monodepth2 encoder listing, random values."""
     g = torch.Generator().manual_seed(1)
     state = {}
     for line in ENCODER_TSV.read_text().splitlines()[1:]:
@@ -297,16 +305,22 @@ def test_torchvision_layout_loads_into_the_trunk(tmp_path):
     torch.testing.assert_close(pair.conv1.weight, torch.cat([state["conv1.weight"]] * 2, 1) / 2)
     # disparity pair: one channel per frame gets the RGB filters' sum
     disp = ResNetTrunk((1, 1), pretrained=path)
-    torch.testing.assert_close(disp.conv1.weight, state["conv1.weight"].sum(1, keepdim=True).repeat(1, 2, 1, 1) / 2)
+    torch.testing.assert_close(
+        disp.conv1.weight, state["conv1.weight"].sum(1, keepdim=True).repeat(1, 2, 1, 1) / 2
+    )
     # two streams with private BNs: the ImageNet BN goes into both
     two = ResNetTrunk((3, 3), num_streams=2, pretrained=path)
     for k in (0, 1):
-        torch.testing.assert_close(two.layer3[0].downsample[1][k].running_var, state["layer3.0.downsample.1.running_var"])
+        torch.testing.assert_close(
+            two.layer3[0].downsample[1][k].running_var, state["layer3.0.downsample.1.running_var"]
+        )
         torch.testing.assert_close(two.bn1[k].weight, state["bn1.weight"])
     # pose nets and the depth net take the same path
     mlf = build_pose_net("mlf", height=H, width=W, pretrained=str(path))
     torch.testing.assert_close(mlf.encoder.layer4[1].conv2.weight, state["layer4.1.conv2.weight"])
-    torch.testing.assert_close(DepthNet(pretrained=path).encoder.layer1[0].bn1.bias, state["layer1.0.bn1.bias"])
+    torch.testing.assert_close(
+        DepthNet(pretrained=path).encoder.layer1[0].bn1.bias, state["layer1.0.bn1.bias"]
+    )
 
 
 def test_torchvision_file_without_counters_loads(tmp_path):
@@ -319,7 +333,10 @@ def test_torchvision_file_without_counters_loads(tmp_path):
 @pytest.mark.parametrize(
     ("edit", "message"),
     [
-        (lambda s: s.update({"layer5.0.conv1.weight": torch.zeros(1)}), "unexpected key 'layer5.0.conv1.weight'"),
+        (
+            lambda s: s.update({"layer5.0.conv1.weight": torch.zeros(1)}),
+            "unexpected key 'layer5.0.conv1.weight'",
+        ),
         (lambda s: s.pop("layer2.0.downsample.0.weight"), "missing key 'layer2.0.downsample.0.weight'"),
         (lambda s: s.update({"layer1.0.bn1.weight": torch.zeros(3)}), "layer1.0.bn1.weight.*shape"),
     ],

@@ -78,7 +78,8 @@ def random_frames(n: int) -> torch.Tensor:
 
 
 def test_depth_once_per_frame_and_batching_does_not_change_poses(nets) -> None:
-    depth_net, pose_net = nets
+    depth_net, _ = nets
+    pose_net = build_pose_net("rgb", height=H, width=W).eval()  # one stream: the cheapest real pose net
     frames = random_frames(5)
     seen: list[int] = []
     hook = depth_net.register_forward_hook(lambda module, args, output: seen.append(args[0].shape[0]))
@@ -169,3 +170,6 @@ def test_clear_errors(checkpoint: Path, dataset: Path, tmp_path: Path) -> None:
         run_odometry(checkpoint, dataset, seqs=[5], out_dir=tmp_path / "o", progress=False)
     with pytest.raises(ValueError, match="precision='fp16'"):
         run_odometry(checkpoint, dataset, seqs=[9], precision="fp16", progress=False)
+    done = subprocess.run([sys.executable, "-m", "fusionvo.odometry", f"ckpt={tmp_path / 'nope.ckpt'}",
+                           f"data.root={dataset}"], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert done.returncode == 2 and done.stderr.strip() == f"error: ckpt={tmp_path / 'nope.ckpt'}: checkpoint file not found"

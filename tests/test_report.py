@@ -242,6 +242,11 @@ def test_cli_accepts_positional_and_key_value(study_dir: Path) -> None:
     assert "| mlf | 2 | **9.860 ± 0.849** | **3.900 ± 0.849** | 1.410 ± 0.849 |" in (study_dir / "report.md").read_text()
     assert not (study_dir / "plots").exists()
     assert not (study_dir.parent / "outputs").exists()  # Hydra wrote no run folder of its own
+    missing = subprocess.run([sys.executable, "-m", "fusionvo.report", str(study_dir / "nope")],
+                             capture_output=True, text=True, timeout=120, cwd=study_dir.parent)
+    assert missing.returncode == 2
+    assert missing.stderr.strip() == f"error: multirun folder {study_dir / 'nope'} does not exist " \
+                                     "(expected DIR/<job>/metrics.json)"
 
 
 @pytest.mark.slow

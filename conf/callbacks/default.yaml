@@ -11,6 +11,8 @@ model_checkpoint:
   auto_insert_metric_name: false
   enable_version_counter: false
   save_on_train_epoch_end: false
+  # weights (+ the fusionvo meta) only: a third of a full checkpoint; resuming uses last.ckpt
+  save_weights_only: true
 last_checkpoint:
   # the resume point (ckpt_path=<run_dir>/checkpoints/last.ckpt): every N optimiser steps, so a
   # run killed mid-epoch loses at most N steps, and once more when training ends

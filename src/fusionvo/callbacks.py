@@ -81,9 +81,14 @@ class LastCheckpoint(ModelCheckpoint):
 
 
 def _rng_states() -> dict[str, Any]:
+    """Every RNG state as tensors and plain numbers (loadable with ``torch.load(weights_only=True)``)."""
+    _, keys, pos, has_gauss, cached_gaussian = np.random.get_state()
     states: dict[str, Any] = {
         "torch": torch.get_rng_state(),
-        "numpy": np.random.get_state(),
+        "numpy_keys": torch.from_numpy(keys.astype(np.int64)),
+        "numpy_pos": int(pos),
+        "numpy_has_gauss": int(has_gauss),
+        "numpy_cached_gaussian": float(cached_gaussian),
         "python": random.getstate(),
     }
     if torch.cuda.is_available() and torch.cuda.is_initialized():
@@ -93,8 +98,12 @@ def _rng_states() -> dict[str, Any]:
 
 def _set_rng_states(states: dict[str, Any]) -> None:
     torch.set_rng_state(states["torch"])
-    np.random.set_state(states["numpy"])
-    random.setstate(states["python"])
+    keys = states["numpy_keys"].numpy().astype(np.uint32)
+    np.random.set_state(
+        ("MT19937", keys, states["numpy_pos"], states["numpy_has_gauss"], states["numpy_cached_gaussian"])
+    )
+    version, internal, gauss_next = states["python"]
+    random.setstate((version, tuple(internal), gauss_next))
     if "cuda" in states and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(states["cuda"])
 
@@ -115,11 +124,18 @@ class RNGStateCallback(Callback):
         _set_rng_states(state_dict["rng"])
 
 
-def is_skipped_step(outputs: Any) -> bool:
-    """Whether a ``training_step`` output marks a step skipped for a non-finite loss."""
+def is_skipped_step(pl_module: pl.LightningModule, outputs: Any) -> bool:
+    """Whether the last training step was skipped for a non-finite loss.
+
+    The system says so in ``last_step_skipped``; any other module is judged by its output (Lightning
+    hands ``{}`` to the hooks when ``training_step`` returned None).
+    """
+    flag = getattr(pl_module, "last_step_skipped", None)
+    if flag is not None:
+        return bool(flag)
     if outputs is None:
         return True
-    return isinstance(outputs, dict) and bool(outputs.get("skipped", False))
+    return isinstance(outputs, dict) and (bool(outputs.get("skipped", False)) or "loss" not in outputs)
 
 
 class NonFiniteLossGuard(Callback):
@@ -145,7 +161,7 @@ class NonFiniteLossGuard(Callback):
     def on_train_batch_end(
         self, trainer: pl.Trainer, pl_module: pl.LightningModule, outputs: Any, batch: Any, batch_idx: int
     ) -> None:
-        if is_skipped_step(outputs):
+        if is_skipped_step(pl_module, outputs):
             self.skipped_steps += 1
             self.streak += 1
             log.warning(

@@ -88,7 +88,9 @@ def _prefixed_state(prefix: str, net: nn.Module) -> dict[str, torch.Tensor]:
     return {f"{prefix}{k}": v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
 
 
-def save_model_checkpoint(path: str | Path, depth_net: DepthNet, pose_net: PoseNet, meta: Mapping[str, Any]) -> Path:
+def save_model_checkpoint(
+    path: str | Path, depth_net: DepthNet, pose_net: PoseNet, meta: Mapping[str, Any]
+) -> Path:
     """Write ``{"state_dict": {depth_net.*, pose_net.*}, "fusionvo": meta}`` to ``path``."""
     meta = _plain(dict(meta), "meta")
     for key in ("pose_net", "depth_net", "image_size"):
@@ -110,7 +112,7 @@ def _read(path: Path, map_location: str | torch.device) -> Any:
 
 
 def load_state_strict(net: nn.Module, state: Mapping[str, torch.Tensor], where: str) -> None:
-    """``net.load_state_dict(state)`` with one clear error naming the first missing/unexpected/mis-shaped key."""
+    """``net.load_state_dict(state)``; one clear error naming the first missing/unexpected/mis-shaped key."""
     own = net.state_dict()
     for key in own:
         if key not in state:

@@ -162,18 +162,26 @@ def apply_plan(
     ignored: Sequence[str] = (),
     cat: Callable[[list[torch.Tensor]], torch.Tensor] = lambda parts: torch.cat(parts, dim=0),
 ) -> dict[str, torch.Tensor]:
-    """Fill our keys from ``source``; every source key must be used (or listed in ``ignored``)."""
+    """Fill our keys from ``source``; every source key must be used (or listed in ``ignored``).
+
+    Missing keys are reported before unexpected ones: a file of another variant then names the first
+    key this variant needs.
+    """
+    for ours, keys in plan.items():
+        for key in keys:
+            if key not in source:
+                raise ValueError(
+                    f"{where}: missing key {key!r} (needed for our {ours!r}; "
+                    "is it the file of another variant?)"
+                )
+            if not isinstance(source[key], torch.Tensor):
+                raise ValueError(f"{where}: key {key!r} is a {type(source[key]).__name__}, expected a tensor")
     used = {key for keys in plan.values() for key in keys}
     for key in source:
         if key not in used and key not in ignored:
             raise ValueError(f"{where}: unexpected key {key!r} (not part of the expected release layout)")
     state = {}
     for ours, keys in plan.items():
-        for key in keys:
-            if key not in source:
-                raise ValueError(f"{where}: missing key {key!r} (needed for our {ours!r})")
-            if not isinstance(source[key], torch.Tensor):
-                raise ValueError(f"{where}: key {key!r} is a {type(source[key]).__name__}, expected a tensor")
         parts = [source[key] for key in keys]
         state[ours] = parts[0] if len(parts) == 1 else cat(parts)
     return state
@@ -182,7 +190,9 @@ def apply_plan(
 def _load_release_file(directory: Path, name: str) -> dict[str, Any]:
     path = directory / name
     if not path.is_file():
-        raise FileNotFoundError(f"MLF-VO release file not found: {path} (expected {', '.join(RELEASE_FILES)})")
+        raise FileNotFoundError(
+            f"MLF-VO release file not found: {path} (expected {', '.join(RELEASE_FILES)})"
+        )
     state = torch.load(path, map_location="cpu", weights_only=True)
     if not isinstance(state, Mapping):
         raise ValueError(f"{path}: expected a state dict, got {type(state).__name__}")
@@ -199,7 +209,9 @@ def _image_size(encoder: Mapping[str, Any], where: str) -> tuple[int, int]:
     return height, width
 
 
-def mlfvo_pose_kwargs(variant: str, height: int, width: int, output_scale: float | None = None) -> dict[str, Any]:
+def mlfvo_pose_kwargs(
+    variant: str, height: int, width: int, output_scale: float | None = None
+) -> dict[str, Any]:
     """Our pose-net kwargs that reproduce the release's ``variant``."""
     if variant not in MLFVO_VARIANTS:
         raise ValueError(f"unknown MLF-VO variant {variant!r}; valid: {', '.join(MLFVO_VARIANTS)}")
@@ -231,7 +243,10 @@ def convert_mlfvo(
     encoder_plan = {k: v for k, v in plan.items() if k.startswith("encoder.")}
     decoder_plan = {k: v for k, v in plan.items() if not k.startswith("encoder.")}
     depth_state = apply_plan(
-        encoder_plan, encoder, str(src / "encoder.pth"), ignored=("height", "width", "encoder.fc.weight", "encoder.fc.bias")
+        encoder_plan,
+        encoder,
+        str(src / "encoder.pth"),
+        ignored=("height", "width", "encoder.fc.weight", "encoder.fc.bias"),
     )
     depth_state.update(apply_plan(decoder_plan, decoder, str(src / "depth.pth")))
     load_state_strict(depth_net, depth_state, str(src / "encoder.pth + depth.pth"))
@@ -260,7 +275,9 @@ def main(argv: Sequence[str] | None = None) -> Path:
             raise ValueError(f"unknown option {key!r}; valid: {', '.join(sorted(allowed))}")
     for key in ("from", "src", "out", "variant"):
         if cfg.get(key) in (None, ""):
-            raise ValueError(f"missing {key}=...; usage: from=mlfvo src=DIR out=model.ckpt variant=multi_layer")
+            raise ValueError(
+                f"missing {key}=...; usage: from=mlfvo src=DIR out=model.ckpt variant=multi_layer"
+            )
     if cfg["from"] != "mlfvo":
         raise ValueError(f"unknown source format from={cfg['from']!r}; valid: mlfvo")
     console = Console()

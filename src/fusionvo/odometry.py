@@ -370,22 +370,36 @@ def print_summary(summary: dict[str, Any]) -> None:
 
 
 def _hydra_main(cfg: Any) -> None:
+    import sys
+
+    from omegaconf import OmegaConf
+
     from fusionvo.models import tune_cpu_allocator
 
+    def fail(message: str) -> None:  # bad input: one error line, exit code 2, no traceback
+        print(f"error: {message}", file=sys.stderr)
+        sys.exit(2)
+
+    for key, example in (("ckpt", "ckpt=<run_dir>/checkpoints/best.ckpt"), ("data.root", "data.root=/data/kitti")):
+        if OmegaConf.is_missing(cfg, key):
+            fail(f"{key} is required: python -m fusionvo.odometry {example} ...")
     tune_cpu_allocator()
     if cfg.num_threads is not None:
         torch.set_num_threads(int(cfg.num_threads))
-    summary = run_odometry(
-        ckpt=cfg.ckpt,
-        root=cfg.data.root,
-        seqs=list(cfg.seqs),
-        out_dir=cfg.out_dir,
-        batch_size=int(cfg.batch_size),
-        precision=str(cfg.precision),
-        save_depth=bool(cfg.save_depth),
-        alignment=str(cfg.alignment),
-        progress=bool(cfg.progress),
-    )
+    try:
+        summary = run_odometry(
+            ckpt=cfg.ckpt,
+            root=cfg.data.root,
+            seqs=list(cfg.seqs) if OmegaConf.is_list(cfg.seqs) else cfg.seqs,
+            out_dir=cfg.out_dir,
+            batch_size=int(cfg.batch_size),
+            precision=str(cfg.precision),
+            save_depth=bool(cfg.save_depth),
+            alignment=str(cfg.alignment),
+            progress=bool(cfg.progress),
+        )
+    except (FileNotFoundError, ValueError) as err:
+        fail(str(err))
     print_summary(summary)
 
 

@@ -392,6 +392,9 @@ def build_table(runs: Sequence[JobRun]) -> ReportTable:
                 cells=_aggregate([r.test for r in members], sequences, columns),
             )
         )
+        partial = [c.title for c in columns if c.key in rows[-1].cells and rows[-1].cells[c.key].n < len(members)]
+        if partial:
+            notes.append(f"{rows[-1].label}: {', '.join(partial)} cover fewer than its {len(members)} jobs")
 
     best: dict[str, set[int]] = {}
     for column in columns:
@@ -663,7 +666,18 @@ def make_report(
 
 
 def _hydra_main(cfg: DictConfig) -> None:
-    make_report(cfg.dir, gt_dir=cfg.gt_dir, alignment=cfg.alignment, decimals=cfg.decimals, plots=cfg.plots)
+    if OmegaConf.is_missing(cfg, "dir"):
+        _fail("no multirun folder given: python -m fusionvo.report DIR (or dir=DIR)")
+    try:
+        make_report(cfg.dir, gt_dir=cfg.gt_dir, alignment=cfg.alignment, decimals=cfg.decimals, plots=cfg.plots)
+    except (FileNotFoundError, ValueError) as err:
+        _fail(str(err))
+
+
+def _fail(message: str) -> None:
+    """Bad input on the command line: one ``error:`` line and exit code 2, no traceback."""
+    print(f"error: {message}", file=sys.stderr)
+    sys.exit(2)
 
 
 # Hydra flags whose next argument is their value, not a positional DIR.

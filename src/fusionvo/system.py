@@ -87,7 +87,7 @@ class FusionVOSystem(pl.LightningModule):
         super().__init__()
         if scheduler_interval not in ("epoch", "step"):
             raise ValueError(f"model.scheduler_interval must be 'epoch' or 'step', got {scheduler_interval!r}")
-        self.save_hyperparameters(ignore=["depth_net", "pose_net", "loss", "optimizer", "scheduler"])
+        self.save_hyperparameters(ignore=["depth_net", "pose_net", "loss", "optimizer", "scheduler", "run_dir"])
         self.depth_net = depth_net
         self.pose_net = pose_net
         self.loss = loss
@@ -101,6 +101,7 @@ class FusionVOSystem(pl.LightningModule):
         self.val_depth: DepthMetric | None = None
         self.test_depth: DepthMetric | None = None
         self.best_val: dict[str, Any] | None = None
+        self.last_step_skipped: bool | None = None  # read by fusionvo.callbacks.NonFiniteLossGuard
         self.test_results: dict[str, dict[str, float]] | None = None
         self.test_depth_results: dict[str, float] | None = None
 
@@ -179,7 +180,8 @@ class FusionVOSystem(pl.LightningModule):
         total = out.total
         if self.global_step in self.force_nan_steps:
             total = total * float("nan")
-        if not self._all_ranks_finite(total):
+        self.last_step_skipped = not self._all_ranks_finite(total)
+        if self.last_step_skipped:
             return self._skip_step()
         terms = {
             "train/loss": total,

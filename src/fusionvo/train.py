@@ -298,7 +298,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     if cfg.get("test", True):
         if test_ckpt is None:
             log.warning("no checkpoint was written (callbacks off?): testing the weights in memory")
-        trainer.test(system, datamodule=datamodule, ckpt_path=test_ckpt, weights_only=False)
+        trainer.test(system, datamodule=datamodule, ckpt_path=test_ckpt)
         payload["test"] = system.test_results
         if system.test_depth_results is not None:
             payload["test_depth"] = system.test_depth_results

@@ -9,6 +9,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from fusionvo.models import packed
 from fusionvo.models.resnet import FEATURE_CHANNELS, ResNetTrunk
 
 #: Decoder widths at strides 2, 4, 8, 16, 32 (Monodepth2's ``num_ch_dec``).
@@ -44,7 +45,8 @@ class ConvELU(nn.Module):
         self.conv = nn.Conv2d(in_channels, out_channels, 3, padding=1, padding_mode="reflect")
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return F.elu(self.conv(x), inplace=True)
+        out = packed.conv(self.conv, x) if packed.active(self, x) else self.conv(x)
+        return F.elu(out, inplace=True)
 
 
 class DecoderStage(nn.Module):
@@ -65,7 +67,8 @@ class DecoderStage(nn.Module):
 class DepthDecoder(nn.Module):
     """U-Net decoder over the trunk's five features.
 
-    ``stages[k]`` works at encoder level ``4 - k`` (``stages[0]``: stride 32 → 16, …, ``stages[4]``: 2 → 1);
+    ``stages[k]`` works at encoder level ``4 - k`` (``stages[0]``: stride 32 → 16, …,
+    ``stages[4]``: 2 → 1);
     ``heads[s]`` is the disparity head of scale ``s`` (stride ``2^s``).
     """
 
@@ -88,7 +91,9 @@ class DepthDecoder(nn.Module):
         for stage, level in zip(self.stages, range(4, -1, -1)):
             x = stage(x, features[level - 1] if level > 0 else None)
             if level < NUM_SCALES:
-                disp[level] = torch.sigmoid(self.heads[level](x))
+                head = self.heads[level]
+                fast = packed.active(self, x)
+                disp[level] = packed.conv(head, x, post="sigmoid") if fast else torch.sigmoid(head(x))
         return disp  # type: ignore[return-value]
 
 

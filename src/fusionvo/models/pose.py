@@ -103,7 +103,8 @@ class PoseNet(nn.Module):
         expected = (channels, self.height, self.width)
         if x.dim() != 4 or tuple(x.shape[1:]) != expected:
             raise ValueError(
-                f"{type(self).__name__}: {label} must have shape (B, {channels}, {self.height}, {self.width}) "
+                f"{type(self).__name__}: {label} must have shape "
+                f"(B, {channels}, {self.height}, {self.width}) "
                 f"(the net was built for {self.height}x{self.width}), got {tuple(x.shape)}"
             )
 
@@ -122,7 +123,9 @@ class PoseNet(nn.Module):
             pair = (pair - RGB_MEAN) / RGB_STD
         return self._cast(pair)
 
-    def depth_pair(self, first: torch.Tensor, second: torch.Tensor, channels: int | None = None) -> torch.Tensor:
+    def depth_pair(
+        self, first: torch.Tensor, second: torch.Tensor, channels: int | None = None
+    ) -> torch.Tensor:
         """``(B, 1, H, W)`` ×2 → ``(B, 2·c, H, W)``, each disparity repeated to ``c`` channels."""
         c = self.depth_channels if channels is None else channels
         pair = torch.cat([first.expand(-1, c, -1, -1), second.expand(-1, c, -1, -1)], dim=1)
@@ -158,7 +161,9 @@ class PoseNet(nn.Module):
             pose = torch.where(swap[:, None], inverse, pose)
         return pose
 
-    def _swap_flags(self, source_is_previous: bool | torch.Tensor, reference: torch.Tensor) -> torch.Tensor | None:
+    def _swap_flags(
+        self, source_is_previous: bool | torch.Tensor, reference: torch.Tensor
+    ) -> torch.Tensor | None:
         """``(B,)`` bool: which samples to feed as ``[source, target]``; ``None`` when there are none."""
         if not self.temporal_order:
             return None
@@ -167,14 +172,16 @@ class PoseNet(nn.Module):
         if flags.dim() == 0:
             flags = flags.expand(batch)
         if tuple(flags.shape) != (batch,):
-            raise ValueError(f"source_is_previous must be a bool or a ({batch},) tensor, got shape {tuple(flags.shape)}")
+            raise ValueError(
+                f"source_is_previous must be a bool or a ({batch},) tensor, got shape {tuple(flags.shape)}"
+            )
         return flags if bool(flags.any()) else None
 
     def _depth_input(self, first: torch.Tensor, second: torch.Tensor) -> torch.Tensor:
         return self.depth_pair(first, second)
 
     def regress(self, rgb: torch.Tensor | None, depth: torch.Tensor | None) -> torch.Tensor:
-        """Unscaled ``(B, 6)`` from the stacked pairs ``rgb`` ``(B, 6, H, W)`` and ``depth`` ``(B, 2c, H, W)``."""
+        """Unscaled ``(B, 6)`` from the pairs ``rgb`` ``(B, 6, H, W)``, ``depth`` ``(B, 2c, H, W)``."""
         raise NotImplementedError
 
     # ------------------------------------------------------------------------- channel exchange

@@ -21,6 +21,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from fusionvo.models import packed
+
 #: Channels of the five feature maps a trunk returns (strides 2, 4, 8, 16, 32).
 FEATURE_CHANNELS: tuple[int, ...] = (64, 64, 128, 256, 512)
 _BN_ENTRIES = ("weight", "bias", "running_mean", "running_var", "num_batches_tracked")
@@ -172,6 +174,20 @@ class BasicBlock(nn.Module):
         identity = x if self.downsample is None else self.downsample(x)
         return F.relu(out + identity, inplace=True)
 
+    def forward_packed(self, x: torch.Tensor) -> torch.Tensor:
+        """Inference path (:mod:`fusionvo.models.packed`); the same function as :meth:`forward`."""
+        if isinstance(self.bn2, nn.BatchNorm2d):  # one BN for all streams: fold it into the convs
+            out = packed.conv(self.conv1, x, self.bn1, post="relu")
+            identity = x if self.downsample is None else packed.conv(self.downsample[0], x, self.downsample[1])
+            return packed.conv(self.conv2, out, self.bn2, post="relu", residual=identity)
+        # per-stream BNs: ONE shared conv call for all streams, then each stream's affine BN
+        out = F.relu(self.bn1(packed.conv(self.conv1, x)), inplace=True)
+        out = self.bn2(packed.conv(self.conv2, out))
+        if self.exchange is not None:
+            out = self.exchange(out, self.bn2.scales())
+        identity = x if self.downsample is None else self.downsample[1](packed.conv(self.downsample[0], x))
+        return out.add_(identity).relu_()
+
 
 class ResNetTrunk(nn.Module):
     """ResNet-18 encoder (no classifier) over ``S`` weight-sharing streams.
@@ -252,10 +268,18 @@ class ResNetTrunk(nn.Module):
 
     def forward(self, x: torch.Tensor | Sequence[torch.Tensor]) -> list[torch.Tensor]:
         x = self.stack_streams(x)
-        features = [F.relu(self.bn1(self.conv1(x)), inplace=True)]
-        out = self.maxpool(features[0])
+        fast = packed.active(self, x)
+        if not fast:
+            stem = F.relu(self.bn1(self.conv1(x)), inplace=True)
+        elif isinstance(self.bn1, nn.BatchNorm2d):
+            stem = packed.conv(self.conv1, x, self.bn1, post="relu")
+        else:
+            stem = F.relu(self.bn1(packed.conv(self.conv1, x)), inplace=True)
+        features = [stem]
+        out = self.maxpool(stem)
         for layer in (self.layer1, self.layer2, self.layer3, self.layer4):
-            out = layer(out)
+            for block in layer:
+                out = block.forward_packed(out) if fast else block(out)
             features.append(out)
         return features
 
@@ -315,7 +339,9 @@ def load_torchvision_resnet18(trunk: ResNetTrunk, path: str | Path) -> None:
     """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"pretrained ResNet-18 weights not found: {path} (expected a local .pth file)")
+        raise FileNotFoundError(
+            f"pretrained ResNet-18 weights not found: {path} (expected a local .pth file)"
+        )
     state = torch.load(path, map_location="cpu", weights_only=True)
     if isinstance(state, dict) and "state_dict" in state and isinstance(state["state_dict"], dict):
         state = state["state_dict"]
@@ -337,7 +363,9 @@ def load_torchvision_resnet18(trunk: ResNetTrunk, path: str | Path) -> None:
         value = state[source]
         if key == "conv1.weight":
             if tuple(value.shape) != (64, 3, 7, 7):
-                raise ValueError(f"{path}: key 'conv1.weight' has shape {tuple(value.shape)}, expected (64, 3, 7, 7)")
+                raise ValueError(
+                    f"{path}: key 'conv1.weight' has shape {tuple(value.shape)}, expected (64, 3, 7, 7)"
+                )
             value = _adapt_first_conv(value, trunk.frame_channels, path)
         if value.shape != own[key].shape:
             raise ValueError(

@@ -1,0 +1,204 @@
+"""CPU inference speed of the six pose nets and the depth net at 192×640, batch 1, fp32 and bf16.
+
+    .venv/bin/python benchmarks/pose_inference.py [--iters 10] [--warmup 3] [--no-tune-allocator]
+
+Prints the median ms per pair (torch.inference_mode), the bf16/fp32 relative difference of the output,
+one mlf training step (batch 4, forward + backward), the parameter counts, and the ratios against the
+targets of this 2-core machine: mlf fp32 ≤ 85 ms (the authors' implementation: ~120 ms), mlf bf16 ≤ 40 ms
+with the pose within 2 % of fp32, depth net bf16 ≤ 25 ms.
+
+Numerics: the nets are conditioned like trained ones before timing: residual branches damped (bn2 γ = 0.2),
+batch-norm statistics calibrated on a few frames, and for mlf 20 % of every exchangeable half set below
+the exchange threshold, so the channel-exchange path really runs. At random init a ResNet is chaotic
+(rounding only the input to bf16 moves its fp32 output by 2-4 %); the undamped figure is printed too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable
+
+import torch
+import torch.nn as nn
+from rich.console import Console
+from rich.table import Table
+
+from fusionvo.models import POSE_NETS, DepthNet, build_pose_net, set_precision, tune_cpu_allocator
+
+HEIGHT, WIDTH = 192, 640
+TARGETS_MS = {("mlf", "fp32"): 85.0, ("mlf", "bf16"): 40.0, ("depth net", "bf16"): 25.0}
+TARGET_MLF_BF16_REL = 0.02
+console = Console()
+
+
+def median_ms(fn: Callable[[], object], iters: int, warmup: int) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(iters):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return 1000 * statistics.median(times)
+
+
+def frames(batch: int, seed: int = 0) -> tuple[torch.Tensor, ...]:
+    g = torch.Generator().manual_seed(seed)
+    low = torch.rand(batch, 8, HEIGHT // 8, WIDTH // 8, generator=g)
+    img = nn.functional.interpolate(low, size=(HEIGHT, WIDTH), mode="bilinear", align_corners=False)
+    return img[:, 0:3], img[:, 3:6], img[:, 6:7] * 0.5 + 0.05, img[:, 7:8] * 0.5 + 0.05
+
+
+def condition(net: nn.Module, run: Callable[[nn.Module], object], damp: bool = True) -> None:
+    """Damped residual branches, calibrated BN statistics, some exchanged channels (see module doc)."""
+    with torch.no_grad():
+        for module in net.modules():
+            if damp and hasattr(module, "bn2"):
+                for bn in module.bn2.modules():
+                    if isinstance(bn, nn.BatchNorm2d):
+                        bn.weight.fill_(0.2)
+        for scales in getattr(net, "exchangeable_bn_scales", list)():
+            scales[: max(1, scales.numel() // 5)] = 0.005
+        for module in net.modules():
+            if isinstance(module, nn.BatchNorm2d):
+                module.reset_running_stats()
+                module.momentum = None
+        net.train()
+        run(net)
+    net.eval()
+
+
+def relative(a: torch.Tensor, b: torch.Tensor) -> float:
+    return float((a.float() - b.float()).norm() / b.float().norm())
+
+
+def bench_net(
+    label: str, net: nn.Module, run: Callable[[nn.Module], torch.Tensor], iters: int, warmup: int
+) -> dict:
+    row = {"name": label, "params": sum(p.numel() for p in net.parameters())}
+    with torch.inference_mode():
+        reference = run(net)
+        set_precision(net, "fp32")
+        row["fp32"] = median_ms(lambda: run(net), iters, warmup)
+        set_precision(net, "bf16")
+        row["bf16"] = median_ms(lambda: run(net), iters, warmup)
+        row["rel"] = relative(run(net), reference)
+    return row
+
+
+def pose_runner(batch: int = 1) -> Callable[[nn.Module], torch.Tensor]:
+    inputs = frames(batch)
+    return lambda net: net(*inputs)
+
+
+def depth_runner(net: nn.Module) -> torch.Tensor:
+    return net(frames(1)[0]).disp[0]
+
+
+def training_step_ms(iters: int, warmup: int, autocast: bool) -> float:
+    torch.manual_seed(0)
+    net = set_precision(build_pose_net("mlf", height=HEIGHT, width=WIDTH), "fp32").train()
+    inputs = frames(4, seed=1)
+    optimizer = torch.optim.SGD(net.parameters(), lr=1e-6)
+
+    def step() -> None:
+        optimizer.zero_grad(set_to_none=True)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
+            loss = net(*inputs).square().sum()
+        loss.backward()
+        optimizer.step()
+
+    return median_ms(step, max(3, iters // 2), max(1, warmup // 2))
+
+
+def undamped_mlf_rel() -> float:
+    torch.manual_seed(0)
+    net = build_pose_net("mlf", height=HEIGHT, width=WIDTH)
+    run = pose_runner()
+    condition(net, run, damp=False)
+    with torch.inference_mode():
+        reference = run(net)
+        set_precision(net, "bf16")
+        return relative(run(net), reference)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--iters", type=int, default=10)
+    parser.add_argument("--warmup", type=int, default=3)
+    parser.add_argument("--no-tune-allocator", action="store_true", help="keep glibc's default malloc")
+    args = parser.parse_args()
+    tuned = False if args.no_tune_allocator else tune_cpu_allocator()
+    console.print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
+        f"mkldnn {torch.backends.mkldnn.is_available()}, allocator tuned: {tuned}; {HEIGHT}x{WIDTH}, "
+        f"batch 1, median of {args.iters} after {args.warmup} warm-up"
+    )
+    rows = []
+    for name in POSE_NETS:
+        with console.status(f"pose net {name}"):
+            torch.manual_seed(0)
+            net = build_pose_net(name, height=HEIGHT, width=WIDTH)
+            run = pose_runner()
+            condition(net, run)
+            rows.append(bench_net(name, net, run, args.iters, args.warmup))
+        del net
+    with console.status("depth net"):
+        torch.manual_seed(0)
+        net = DepthNet()
+        condition(net, depth_runner)
+        rows.append(bench_net("depth net", net, depth_runner, args.iters, args.warmup))
+        del net
+    with console.status("mlf training step"):
+        train_fp32 = training_step_ms(args.iters, args.warmup, autocast=False)
+        train_bf16 = training_step_ms(args.iters, args.warmup, autocast=True)
+    with console.status("mlf bf16 at random init"):
+        raw_rel = undamped_mlf_rel()
+
+    table = Table(title=f"inference, {HEIGHT}x{WIDTH}, batch 1 (ms per pair / per image)")
+    for column in ("net", "parameters", "fp32 ms", "bf16 ms", "fp32/bf16", "bf16 vs fp32 (rel.)"):
+        table.add_column(column, justify="right")
+    for row in rows:
+        table.add_row(
+            row["name"], f"{row['params']:,}", f"{row['fp32']:.1f}", f"{row['bf16']:.1f}",
+            f"{row['fp32'] / row['bf16']:.2f}x", f"{100 * row['rel']:.2f} %",
+        )  # fmt: skip
+    console.print(table)
+    console.print(
+        f"mlf training step, batch 4 (forward+backward+SGD): fp32 {train_fp32:.0f} ms, "
+        f"bf16 autocast {train_bf16:.0f} ms"
+    )
+    console.print(
+        f"mlf bf16 vs fp32 at random init (no damping): {100 * raw_rel:.2f} % (chaotic regime, see doc)"
+    )
+
+    by_name = {row["name"]: row for row in rows}
+    targets = Table(title="targets (ratio = measured / target; ≤ 1 meets it)")
+    for column in ("figure", "measured", "target", "ratio", "met"):
+        targets.add_column(column, justify="right")
+    for (name, precision), target in TARGETS_MS.items():
+        measured = by_name[name][precision]
+        targets.add_row(
+            f"{name} {precision} ms",
+            f"{measured:.1f}",
+            f"{target:.0f}",
+            f"{measured / target:.2f}",
+            "yes" if measured <= target else "NO",
+        )
+    rel = by_name["mlf"]["rel"]
+    targets.add_row(
+        "mlf bf16 pose rel. diff",
+        f"{100 * rel:.2f} %",
+        f"{100 * TARGET_MLF_BF16_REL:.0f} %",
+        f"{rel / TARGET_MLF_BF16_REL:.2f}",
+        "yes" if rel <= TARGET_MLF_BF16_REL else "NO",
+    )
+    authors = by_name["mlf"]["fp32"]
+    targets.add_row("mlf fp32 vs authors' ~120 ms", f"{authors:.1f}", "120", f"{authors / 120:.2f}", "")
+    console.print(targets)
+
+
+if __name__ == "__main__":
+    main()
