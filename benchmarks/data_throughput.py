@@ -29,7 +29,7 @@ from fusionvo.data import KittiOdometryDataModule
 from fusionvo.data.synthetic import SyntheticConfig, ensure_synthetic_dataset
 
 TARGET = 60.0  # snippets/s at 192x640
-console = Console()
+console = Console(width=150)
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -125,7 +125,7 @@ def main() -> None:
         table = Table(title=f"training DataLoader, {args.workers} workers, batch {args.batch_size}, "
                             f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
         columns = ("stored", "input", "cache", "loader snippets/s", "+finish snippets/s", "loader / target",
-                   "worker CPU ms/snippet", "idle-capacity snippets/s")
+                   "worker CPU ms/snippet", "CPU-bound snippets/s")
         for column in columns:
             table.add_column(column, justify="right")
         for root, stored, size, cache in cases:
@@ -138,8 +138,8 @@ def main() -> None:
         for stored, fps in gen_rows:
             text = "reused (not timed)" if fps is None else f"{fps:.1f} frames/s"
             console.print(f"generator at {stored[0]}x{stored[1]} (default settings, workers=2): {text}")
-        console.print(f"target: >= {TARGET:.0f} snippets/s at 192x640 (loader / target above); idle capacity = "
-                      f"{args.workers} workers / worker CPU time, what {args.workers} free cores would deliver")
+        console.print(f"target: >= {TARGET:.0f} snippets/s at 192x640 (loader / target above); CPU-bound = "
+                      f"{args.workers} workers / worker CPU time: an upper bound on {args.workers} free cores")
 
 
 if __name__ == "__main__":

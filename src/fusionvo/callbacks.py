@@ -3,7 +3,7 @@
 * :class:`LastCheckpoint`: ``checkpoints/last.ckpt`` every N optimiser steps and when training ends,
   written atomically (a run killed while writing keeps the previous file).
 * :class:`RNGStateCallback`: torch / CUDA / NumPy / Python RNG states in every checkpoint, restored
-  on resume, so a resumed run draws the same random numbers as an unbroken one.
+  at the first training batch of a resumed run, so it draws the same random numbers as an unbroken one.
 * :class:`NonFiniteLossGuard`: counts the steps the system skipped for a non-finite loss (logged as
   ``train/skipped_steps``) and stops the run after ``max_nonfinite_steps`` in a row.
 """
@@ -109,19 +109,40 @@ def _set_rng_states(states: dict[str, Any]) -> None:
 
 
 class RNGStateCallback(Callback):
-    """Save the process's RNG states in every checkpoint and restore them when resuming.
+    """Keep the training steps' random streams exact across checkpoints and resumes.
 
     Lightning restores weights, optimiser, scheduler and loop counters itself; the random streams
-    (augmentation drawn in the main process, tie-breaking noise in the loss, ...) are this callback's.
+    (the loss's tie-breaking noise, anything drawn in the main process) are this callback's. The
+    state at the end of each training batch is what a checkpoint stores, and it is put back at the
+    start of the next training batch, so whatever draws random numbers in between (validation, a
+    new DataLoader iterator: both happen at other moments in a resumed run) cannot shift the
+    training stream. A resumed run therefore draws exactly what the unbroken run drew.
     """
 
+    def __init__(self) -> None:
+        self._after_last_batch: dict[str, Any] | None = None
+        self._to_restore: dict[str, Any] | None = None
+
+    def on_train_batch_start(
+        self, trainer: pl.Trainer, pl_module: pl.LightningModule, batch: Any, batch_idx: int
+    ) -> None:
+        state = self._to_restore if self._to_restore is not None else self._after_last_batch
+        if state is not None:
+            _set_rng_states(state)
+        self._to_restore = None
+
+    def on_train_batch_end(
+        self, trainer: pl.Trainer, pl_module: pl.LightningModule, outputs: Any, batch: Any, batch_idx: int
+    ) -> None:
+        self._after_last_batch = _rng_states()
+
     def state_dict(self) -> dict[str, Any]:
-        return {"rng": _rng_states()}
+        return {"rng": self._after_last_batch if self._after_last_batch is not None else _rng_states()}
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         if "rng" not in state_dict:
             raise ValueError(f"RNGStateCallback state has no 'rng' entry (keys: {sorted(state_dict)})")
-        _set_rng_states(state_dict["rng"])
+        self._to_restore = state_dict["rng"]
 
 
 def is_skipped_step(pl_module: pl.LightningModule, outputs: Any) -> bool:

@@ -259,7 +259,7 @@ def evaluate(
 def run_odometry(
     ckpt: str | Path,
     root: str | Path,
-    seqs: Sequence[int | str],
+    seqs: Sequence[int | str] | int | str,
     out_dir: str | Path | None = None,
     batch_size: int = 8,
     precision: str = "fp32",
@@ -287,8 +287,10 @@ def run_odometry(
         raise ValueError(f"precision={precision!r}: expected one of {', '.join(PRECISIONS)}")
     if alignment not in ALIGNMENTS:
         raise ValueError(f"alignment={alignment!r}: expected one of {', '.join(ALIGNMENTS)}")
-    if isinstance(seqs, str | int) or not len(seqs):
-        raise ValueError(f"seqs={seqs!r}: expected a non-empty list of sequences, e.g. seqs=[9,10]")
+    if isinstance(seqs, str | int):
+        seqs = [seqs]  # seqs=9 on the command line
+    if not len(seqs):
+        raise ValueError("seqs=[]: expected a non-empty list of sequences, e.g. seqs=[9,10]")
     names = [sequence_name(s) for s in seqs]  # validates before the (slow) checkpoint load
     ckpt = Path(ckpt)
     if not ckpt.is_file():
