@@ -108,11 +108,11 @@ def run_child(fusion: str, height: int, width: int, precision: str, steps: int, 
 
     torch.manual_seed(0)
     system, deterministic = build_system(fusion, height, width)
-    ends: list[float] = []
+    ends: list[tuple[float, float]] = []  # (wall, process CPU time) at the end of every iteration
 
     class StepTimer(pl.Callback):
         def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
-            ends.append(time.perf_counter())
+            ends.append((time.perf_counter(), time.process_time()))
 
     trainer = pl.Trainer(
         accelerator="cpu", devices=1, precision=PRECISIONS[precision], max_steps=warmup + steps, max_epochs=-1,
@@ -122,12 +122,16 @@ def run_child(fusion: str, height: int, width: int, precision: str, steps: int, 
     loader = DataLoader(snippet_batches(height, width, system.loss.num_scales), batch_size=None, num_workers=0)
     trainer.fit(system, train_dataloaders=loader)
     # iteration k = from the end of iteration k-1 to its own end: fetch, forward, loss, backward, step
-    durations = [b - a for a, b in zip(ends[warmup - 1:-1], ends[warmup:])] if warmup else []
+    pairs = list(zip(ends[warmup - 1:-1], ends[warmup:]))
+    durations = [b[0] - a[0] for a, b in pairs]
+    # CPU seconds (all threads) per step: what the step costs whatever else shares the machine
+    cpu_seconds = sum(b[1] - a[1] for a, b in pairs) / len(pairs)
     seconds = sum(durations) / len(durations)
     peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
     return {
         "fusion": fusion, "height": height, "width": width, "precision": precision, "steps": len(durations),
         "seconds_per_step": seconds, "min_seconds_per_step": min(durations), "samples_per_s": BATCH / seconds,
+        "cpu_seconds_per_step": cpu_seconds,
         "peak_rss_mib": peak_kib / 1024.0, "threads": torch.get_num_threads(),
     }
 
@@ -189,6 +193,7 @@ def main(argv: list[str] | None = None) -> None:
 
     console = Console()
     configs = [(f, s, p) for s in args.sizes for f in args.fusions for p in args.precision]
+    load_before = os.getloadavg()
     results = []
     with Progress(console=console, transient=True) as progress:
         task = progress.add_task("training steps", total=len(configs))
@@ -199,17 +204,23 @@ def main(argv: list[str] | None = None) -> None:
 
     table = Table(title=f"training step, batch {BATCH} × 3 frames, CPU ({os.cpu_count()} cores), "
                         f"{args.steps} timed steps after {args.warmup} warm-up")
-    for column in ("fusion", "size", "precision", "s/step", "samples/s", "peak RSS (MiB)",
-                   "vs fp32 ref", "vs same-precision ref", "target (mlf)"):
-        table.add_column(column, justify="right" if column not in ("fusion", "precision") else "left")
+    for column in ("fusion", "size", "precision", "s/step", "min s/step", "CPU s/step", "samples/s",
+                   "peak RSS (MiB)", "vs fp32 ref", "vs same-precision ref", "target (mlf)"):
+        table.add_column(column, justify="right" if column not in ("fusion", "precision") else "left",
+                         no_wrap=True)
     for r in results:
         refs = REFERENCE_S.get((r["height"], r["width"]), {})
         table.add_row(
             r["fusion"], f"{r['height']}x{r['width']}", r["precision"], f"{r['seconds_per_step']:.2f}",
-            f"{r['samples_per_s']:.2f}", f"{r['peak_rss_mib']:.0f}", ratio_text(r["seconds_per_step"], refs.get("fp32")),
+            f"{r['min_seconds_per_step']:.2f}", f"{r['cpu_seconds_per_step']:.2f}", f"{r['samples_per_s']:.2f}", f"{r['peak_rss_mib']:.0f}", ratio_text(r["seconds_per_step"], refs.get("fp32")),
             ratio_text(r["seconds_per_step"], refs.get(r["precision"])), verdict(r),
         )
+    if not console.is_terminal:
+        console.width = max(console.width, 200)  # pipes and logs: never fold the figures
     console.print(table)
+    load_after = os.getloadavg()
+    console.print(f"1-min load average: {load_before[0]:.1f} before, {load_after[0]:.1f} after, on "
+                  f"{os.cpu_count()} cores (a shared machine inflates s/step; CPU s/step much less)")
     console.print("reference: authors' nets, trivial loss: 192x640 fp32 7.7 s, bf16 autocast 4.8 s; 64x192 fp32 0.95 s")
     speedups = {}
     for r in results:

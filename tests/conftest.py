@@ -114,7 +114,7 @@ def tiny_multirun(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) 
 
     The failing jobs have their loss forced to NaN at step 0 with ``max_nonfinite_steps=1``, so
     they stop with the guard's error after one step. Layout: ``<dir>/<job_num>/{metrics.json,
-    .hydra/, trajectories/, plots/, checkpoints/, csv/}``.
+    config.yaml, .hydra/, trajectories/, plots/, checkpoints/best.ckpt, csv/}`` (no last.ckpt).
     """
     base = tmp_path_factory.mktemp("multirun")
     sweep_dir = base / "sweep"
@@ -124,6 +124,7 @@ def tiny_multirun(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) 
         "fusion=rgb,mlf",
         "debug_nan_steps=[],[0]",
         "callbacks.nonfinite_guard.max_nonfinite_steps=1",
+        "callbacks.last_checkpoint=null",
         f"hydra.sweep.dir={sweep_dir}",
     ]
     result = run_train_cli(args, cwd=base, timeout=600)

@@ -6,10 +6,10 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import CONF_DIR, TINY_SIZE, compose_train, tiny_train_overrides
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
+from conftest import CONF_DIR, TINY_SIZE, compose_train, tiny_train_overrides
 from fusionvo.train import ConfigError, check_overrides, validate_config
 
 GROUPS = ("fusion", "model", "trainer", "logger", "callbacks", "paths", "experiment", "hparams_search", "data")

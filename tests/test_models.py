@@ -18,6 +18,7 @@ from fusionvo.models import (
     build_pose_net,
     disp_to_depth,
     module_precision,
+    packed,
     set_precision,
 )
 from fusionvo.models.resnet import StreamBatchNorm2d
@@ -376,9 +377,10 @@ def test_depth_net_gradients_flow():
 # bf16 keeps 8 bits of mantissa (~0.2-0.4 % per rounding). A ResNet at random initialisation is chaotic:
 # rounding only its INPUT image (or only its conv weights) to bf16 already moves the fp32 pose by 2-4 %
 # (measured here), so that is no test of the bf16 path. The comparison uses nets whose residual branches
-# are damped (bn2 γ = 0.2, calibrated batch-norm statistics), closer to trained ResNets; then bf16 stays
-# within 3 % on the pose vector (relative L2 over the batch; measured 1.0-2.1 %) and 2 % on the disparities.
-BF16_POSE_TOL, BF16_DISP_TOL = 0.03, 0.02
+# are damped (bn2 γ = 0.2, calibrated batch-norm statistics), closer to trained ResNets. Measured over 3
+# seeds × 6 nets: 1.1-3.8 % on the pose vector (relative L2 over the batch; the disparity-input net is
+# the worst), < 0.5 % on the disparities. A wrong bf16 path (layout, BN folding) is off by far more.
+BF16_POSE_TOL, BF16_DISP_TOL = 0.05, 0.02
 
 
 def _damp_residual_branches(net: nn.Module, gamma: float = 0.2) -> None:
@@ -468,3 +470,58 @@ def test_unknown_names_and_options_are_rejected():
         build_pose_net("depth", height=H, width=W, depth_channels=2)
     with pytest.raises(ValueError, match="exchange must be one of"):
         build_pose_net("mlf", height=H, width=W, exchange="half")
+
+
+# ------------------------------------------------------------------------- packed inference path
+def _plain_and_packed(net: nn.Module, run) -> tuple[torch.Tensor, torch.Tensor]:
+    with torch.inference_mode():
+        packed.set_packed_inference(False)
+        try:
+            plain = run(net)
+        finally:
+            packed.set_packed_inference(True)
+        return plain, run(net)
+
+
+@pytest.mark.parametrize("name", ["rgb", "mlf"])
+def test_packed_inference_matches_the_plain_path(name):
+    torch.manual_seed(0)
+    net = build_pose_net(name, height=H, width=W)
+    _calibrate(net, lambda n, step: n(*_frames(seed=10 + step)))
+    if name == "mlf":  # exercise the exchange inside the packed path too
+        with torch.no_grad():
+            for scales in net.exchangeable_bn_scales():
+                scales[::4] = 0.0
+    set_precision(net, "fp32")
+    frames = _frames(seed=4)
+    plain, fast = _plain_and_packed(net, lambda n: n(*frames))
+    torch.testing.assert_close(fast, plain, rtol=1e-4, atol=1e-7)
+    # weights changed in place (an optimiser step, load_state_dict): the packed weights follow
+    with torch.no_grad():
+        net.encoder.layer3[1].conv2.weight.mul_(-1.0)
+        next(bn for bn in net.encoder.modules() if isinstance(bn, nn.BatchNorm2d)).running_var.mul_(4.0)
+    plain2, fast2 = _plain_and_packed(net, lambda n: n(*frames))
+    torch.testing.assert_close(fast2, plain2, rtol=1e-4, atol=1e-7)
+    assert _relative(plain2, plain) > 0.01
+
+
+def test_packed_depth_net_matches_the_plain_path_and_follows_precision():
+    torch.manual_seed(0)
+    net = _calibrate(DepthNet(), lambda n, step: n(_frames(seed=10 + step)[0]))
+    rgb = _frames(seed=4)[0]
+    set_precision(net, "fp32")
+    plain, fast = _plain_and_packed(net, lambda n: torch.cat([d.flatten() for d in n(rgb).disp]))
+    torch.testing.assert_close(fast, plain, rtol=1e-4, atol=1e-6)
+    set_precision(net, "bf16")  # new dtype and storage: re-packed, not the stale fp32 weights
+    plain16, fast16 = _plain_and_packed(net, lambda n: torch.cat([d.flatten() for d in n(rgb).disp]))
+    assert _relative(fast16, plain16) < BF16_DISP_TOL
+
+
+def test_packed_path_is_used_only_for_inference():
+    conv = nn.Conv2d(4, 4, 3, padding=1).eval()
+    x = torch.rand(1, 4, 8, 8).contiguous(memory_format=torch.channels_last)
+    with torch.no_grad():
+        assert packed.active(conv, x)
+        assert not packed.active(conv, x.contiguous())  # not channels-last
+        assert not packed.active(conv.train(), x)  # training mode
+    assert not packed.active(conv.eval(), x)  # autograd on

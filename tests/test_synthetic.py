@@ -336,3 +336,24 @@ def test_cli_parses_overrides_and_rejects_unknown_keys(tmp_path, capsys):
     assert default == SyntheticConfig()
     assert cli_main([f"out={tmp_path}", "num_train=-2"]) == 2
     assert "num_train=-2" in capsys.readouterr().err
+
+
+def test_ground_hits_lie_on_the_terrain_and_kerb_levels():
+    """Every ray-cast ground hit satisfies the height field (road level or sidewalk level) to 1 mm."""
+    from fusionvo.data.synthetic.render import KERB, ROAD_SURFACE, SIDEWALK, intersect_ground, world_rays
+
+    cfg = SyntheticConfig(height=64, width=192, num_train=2, num_val=0, num_test=0, frames=(40, 40), workers=1)
+    seq = build_sequence_renderer(cfg, 0)
+    terrain, kerb = seq.scene.road.terrain, seq.scene.road.kerb_height
+    for frame in (0, 39):
+        rays = world_rays(seq.renderer.camera_dirs, seq.plan.trajectory.poses[frame])
+        t, surface = intersect_ground(seq.scene, rays, cfg.max_distance)
+        hit = np.isfinite(t)
+        assert 0.3 < hit.mean() < 0.8 and t[hit].max() <= cfg.max_distance
+        ox, oy, oz = rays.origin
+        x, y, z = ox + t * rays.dx, oy + t * rays.dy, oz + t * rays.dz
+        above_road = -y - terrain.height(x, z)  # height above the road surface
+        np.testing.assert_allclose(above_road[surface == ROAD_SURFACE], 0.0, atol=1e-3)
+        np.testing.assert_allclose(above_road[surface == SIDEWALK], kerb, atol=1e-3)
+        on_kerb = above_road[surface == KERB]
+        assert np.all((on_kerb > -1e-3) & (on_kerb < kerb + 1e-3))

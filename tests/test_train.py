@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import TINY_SIZE, compose_train, run_train_cli, tiny_train_overrides
 
+from conftest import TINY_SIZE, compose_train, run_train_cli, tiny_train_overrides
 from fusionvo.train import build_system, build_trainer, train
 
 FUSIONS = ("rgb", "depth", "early", "late", "middle", "mlf")
@@ -52,7 +52,8 @@ def test_each_fusion_trains_validates_tests_and_writes_the_run_dir(fusion: str, 
     from fusionvo.trajectory import load_kitti_poses
 
     run_dir = tmp_path / fusion
-    cfg = compose_train([*tiny_train_overrides(tiny_dataset, max_steps=1), f"fusion={fusion}"], run_dir=run_dir)
+    overrides = [*tiny_train_overrides(tiny_dataset, max_steps=1), f"fusion={fusion}", "callbacks.last_checkpoint=null"]
+    cfg = compose_train(overrides, run_dir=run_dir)
     payload = train(cfg)
 
     metrics = load_metrics(run_dir)
@@ -87,7 +88,7 @@ def test_each_fusion_trains_validates_tests_and_writes_the_run_dir(fusion: str, 
 
     # best.ckpt rebuilds both nets without Hydra and reproduces the written trajectory's first motion
     best = run_dir / "checkpoints" / "best.ckpt"
-    assert best.is_file() and (run_dir / "checkpoints" / "last.ckpt").is_file()
+    assert metrics["checkpoint"] == str(best)  # the test stage used the validation's choice
     depth_net, pose_net, meta = load_model_checkpoint(best)
     assert meta["pose_net"]["name"] == fusion and meta["image_size"] == list(TINY_SIZE)
     from fusionvo.data import KittiOdometryDataModule
@@ -104,47 +105,55 @@ def test_each_fusion_trains_validates_tests_and_writes_the_run_dir(fusion: str, 
 
 
 def test_nonfinite_loss_skips_the_step_and_training_goes_on(tiny_dataset: Path, tmp_path: Path) -> None:
+    from hydra.utils import instantiate
     from lightning.pytorch.callbacks import Callback
 
     class Snapshots(Callback):
         def __init__(self) -> None:
             self.weights: list[torch.Tensor] = []
 
-        def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        def _take(self, pl_module) -> None:
             self.weights.append(torch.cat([p.detach().flatten().clone() for p in pl_module.parameters()]))
 
-    overrides = [*tiny_train_overrides(tiny_dataset, max_steps=3), "fusion=rgb", "debug_nan_steps=[1]",
-                 "trainer.limit_val_batches=0", "test=false"]
+        def on_train_start(self, trainer, pl_module) -> None:
+            self._take(pl_module)
+
+        def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+            self._take(pl_module)
+
+    overrides = [*tiny_train_overrides(tiny_dataset, max_steps=2), "fusion=rgb", "debug_nan_steps=[0]",
+                 "trainer.limit_val_batches=0", "test=false", "callbacks.last_checkpoint=null",
+                 "model.log_images_every_n_steps=0"]
     cfg = compose_train(overrides, run_dir=tmp_path)
     system = build_system(cfg, run_dir=tmp_path)
     trainer = build_trainer(cfg)
     snapshots = Snapshots()
     trainer.callbacks.append(snapshots)
-    from hydra.utils import instantiate
-
     trainer.fit(system, datamodule=instantiate(cfg.data))
 
-    assert trainer.global_step == 3
-    w0, w1, w2 = snapshots.weights
-    assert torch.equal(w0, w1)  # the NaN step changed nothing
-    assert not torch.equal(w1, w2)  # the next one trained again
+    assert trainer.global_step == 2
+    initial, after_nan, after_next = snapshots.weights
+    assert torch.equal(initial, after_nan)  # the NaN step changed nothing
+    assert not torch.equal(after_nan, after_next) and torch.isfinite(after_next).all()  # training went on
     adam_steps = {int(s["step"]) for s in trainer.optimizers[0].state.values()}
-    assert adam_steps == {2}  # Adam's moments saw two updates, not three
+    assert adam_steps == {1}  # Adam's moments saw one update, not two
     skipped = [float(r["train/skipped_steps"]) for r in read_csv_metrics(tmp_path) if r.get("train/skipped_steps")]
-    assert skipped == [0.0, 1.0, 1.0]
-    assert torch.isfinite(w2).all()
+    assert skipped == [1.0, 1.0]
+    losses = [r["train/loss"] for r in read_csv_metrics(tmp_path) if r.get("train/loss")]
+    assert len(losses) == 1 and math.isfinite(float(losses[0]))  # only the finite step is logged
 
 
-def test_a_nonfinite_streak_stops_a_single_run_with_a_clear_message(tiny_dataset: Path, tmp_path: Path) -> None:
+def test_a_failing_single_run_exits_non_zero_with_one_clear_line(tmp_path: Path) -> None:
+    empty_root = tmp_path / "kitti"
+    empty_root.mkdir()  # exists (passes validate_config) but holds no sequences/
     run_dir = tmp_path / "run"
-    args = [*tiny_train_overrides(tiny_dataset, max_steps=4), "fusion=rgb", "debug_nan_steps=[0,1,2,3]",
-            "callbacks.nonfinite_guard.max_nonfinite_steps=2", f"hydra.run.dir={run_dir}"]
-    result = run_train_cli(args, cwd=tmp_path)
-    assert result.returncode == 1, result.stderr[-2000:]
-    last = result.stderr.strip().splitlines()[-1]
-    assert last.startswith("error: training stopped: 2 consecutive training steps had a non-finite")
+    result = run_train_cli(["data=kitti", f"data.root={empty_root}", f"hydra.run.dir={run_dir}"], cwd=tmp_path)
+    assert result.returncode == 1, result.stdout[-2000:] + result.stderr[-2000:]
+    errors = [line for line in result.stderr.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 1 and str(empty_root) in errors[0] and "sequences" in errors[0], result.stderr
+    assert result.stderr.strip().endswith(errors[0]) and "Traceback" not in result.stderr
     metrics = load_metrics(run_dir)
-    assert metrics["status"] == "failed" and "NonFiniteLossError" in metrics["error"]
+    assert metrics["status"] == "failed" and str(empty_root) in metrics["error"]
 
 
 # ---------------------------------------------------------------------------------- multirun
@@ -257,21 +266,26 @@ def test_ddp_cpu_gives_the_same_test_metrics_as_one_process(resume_runs: dict[st
 
 
 def test_every_dashboard_writes_into_the_run_dir(tiny_dataset: Path, tmp_path: Path) -> None:
-    overrides = [*tiny_train_overrides(tiny_dataset, max_steps=1), "fusion=rgb", "logger=many", "test=false"]
+    overrides = [*tiny_train_overrides(tiny_dataset, max_steps=1), "fusion=rgb", "logger=many", "test=false",
+                 "callbacks.last_checkpoint=null", "callbacks.model_checkpoint=null"]
     train(compose_train(overrides, run_dir=tmp_path))
     assert (tmp_path / "csv" / "metrics.csv").is_file()
     assert list((tmp_path / "tensorboard").glob("events.out.tfevents.*"))
     runs = list((tmp_path / "wandb").glob("offline-run-*"))
-    assert len(runs) == 1 and list(runs[0].glob("run-*.wandb"))
-    config = (runs[0] / "files" / "config.yaml").read_text()
-    assert "fusion" in config and "rgb" in config  # the composed config was uploaded
+    assert len(runs) == 1, "wandb offline run folder missing"
+    (record,) = runs[0].glob("run-*.wandb")  # what `wandb sync` uploads later
+    content = record.read_bytes()
+    assert b"rgb-seed0" in content  # run name = fusion-seed
+    assert b"experiment_name" in content and b'"name":"rgb"' in content  # the composed config
+    assert list((runs[0] / "files" / "media" / "images").rglob("*.png"))  # the logged images
 
 
 def test_optuna_sweep_through_the_submitit_local_launcher(tiny_dataset: Path, tmp_path: Path) -> None:
     sweep_dir = tmp_path / "sweep"
     args = ["hparams_search=mlf_optuna", "hydra/launcher=local", "hydra.sweeper.n_trials=2",
             "optimized_metric=ate_rmse", *tiny_train_overrides(tiny_dataset, max_steps=1), "test=false",
-            "model.log_images_every_n_steps=0", f"hydra.sweep.dir={sweep_dir}"]
+            "model.log_images_every_n_steps=0", "callbacks.last_checkpoint=null", "callbacks.model_checkpoint=null",
+            f"hydra.sweep.dir={sweep_dir}"]
     result = run_train_cli(args, cwd=tmp_path, timeout=400)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     from omegaconf import OmegaConf

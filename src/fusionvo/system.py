@@ -10,7 +10,6 @@ odometry over whole sequences: for each pair (t, t+1) the pose net gives ``T_tâ†
 from __future__ import annotations
 
 import logging
-import math
 import tempfile
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path

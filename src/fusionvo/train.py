@@ -371,6 +371,22 @@ def objective(payload: dict[str, Any], key: str) -> float:
     return float("nan")
 
 
+def _root_cause(err: BaseException) -> BaseException:
+    """The error a net/datamodule constructor raised, not Hydra's InstantiationException around it."""
+    from hydra.errors import InstantiationException
+
+    while isinstance(err, InstantiationException) and err.__cause__ is not None:
+        err = err.__cause__
+    return err
+
+
+def _close_wandb() -> None:
+    """End a wandb run a failed job left open (the next job of a multirun starts its own)."""
+    wandb = sys.modules.get("wandb")
+    if wandb is not None and getattr(wandb, "run", None) is not None:
+        wandb.finish(exit_code=1)
+
+
 def run(cfg: DictConfig) -> float:
     """The Hydra task function's body: :func:`train` with the error policy of the module docstring."""
     from fusionvo.callbacks import NonFiniteLossError
@@ -380,7 +396,9 @@ def run(cfg: DictConfig) -> float:
     try:
         validate_config(cfg)
         payload = train(cfg)
-    except Exception as err:  # every failure is recorded; a multirun goes on with its next job
+    except Exception as raised:  # every failure is recorded; a multirun goes on with its next job
+        err = _root_cause(raised)
+        _close_wandb()
         if _is_rank_zero():
             try:
                 write_metrics_json(Path(cfg.paths.output_dir), failure_payload(cfg, err))
@@ -395,7 +413,7 @@ def run(cfg: DictConfig) -> float:
             sys.exit(2)
         if expected:
             sys.exit(1)
-        raise
+        raise err from None
     return objective(payload, cfg.optimized_metric)
 
 

@@ -8,7 +8,9 @@ into them and fuses the following ReLU / sigmoid / residual-add+ReLU into the sa
 It is used only when :func:`active` holds: the module is in eval mode, autograd is off
 (``torch.no_grad``/``inference_mode``), and the input is a CPU fp32/bf16 tensor in channels-last layout
 (what :func:`fusionvo.models.set_precision` produces). Training and every other case take the plain
-PyTorch path, with identical results up to float rounding.
+PyTorch path, with identical results up to float rounding. Packed weights are rebuilt whenever a
+source tensor changes (version counter, storage or dtype); parameters that are inference tensors
+(converted inside ``inference_mode``) have no version counter and are re-packed on every call.
 """
 
 from __future__ import annotations
@@ -47,13 +49,13 @@ def active(module: nn.Module, x: torch.Tensor) -> bool:
 @dataclass
 class _Packed:
     sources: list[torch.Tensor]  # detached views: keep the storages alive so data_ptr stays unique
-    versions: list[int]
+    versions: list[int | None]  # None: an inference tensor, which has no version counter
     weight: torch.Tensor  # oneDNN blocked layout
     bias: torch.Tensor | None
 
     def fresh(self, tensors: list[torch.Tensor]) -> bool:
         return all(
-            t.data_ptr() == s.data_ptr() and t.dtype == s.dtype and t._version == v
+            v is not None and t.data_ptr() == s.data_ptr() and t.dtype == s.dtype and t._version == v
             for t, s, v in zip(tensors, self.sources, self.versions)
         )
 
@@ -90,7 +92,7 @@ def _pack(conv: nn.Conv2d, bn: nn.BatchNorm2d | None, input_shape: tuple[int, ..
     tensors = _sources(conv, bn)
     return _Packed(
         sources=[t.detach() for t in tensors],
-        versions=[t._version for t in tensors],
+        versions=[None if t.is_inference() else t._version for t in tensors],
         weight=packed,
         bias=None if bias is None else bias.to(dtype),
     )

@@ -27,8 +27,11 @@ def set_precision(module: ModuleT, precision: str) -> ModuleT:
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
     dtype = torch.float32 if precision == "fp32" else torch.bfloat16
-    # channels-last also speeds up fp32 convolutions on CPU (oneDNN's native layout).
-    return module.to(dtype=dtype, memory_format=torch.channels_last)
+    # Outside inference mode so the parameters stay normal tensors (with version counters, which the
+    # packed-weight cache of fusionvo.models.packed relies on). Channels-last also speeds up fp32
+    # convolutions on CPU (oneDNN's native layout).
+    with torch.inference_mode(False):
+        return module.to(dtype=dtype, memory_format=torch.channels_last)
 
 
 def module_precision(module: nn.Module) -> str:

@@ -25,7 +25,6 @@ from fusionvo.models import packed
 
 #: Channels of the five feature maps a trunk returns (strides 2, 4, 8, 16, 32).
 FEATURE_CHANNELS: tuple[int, ...] = (64, 64, 128, 256, 512)
-_BN_ENTRIES = ("weight", "bias", "running_mean", "running_var", "num_batches_tracked")
 _EXCHANGE_MODES = ("paper", "release", "all")
 
 
