@@ -16,6 +16,7 @@ the exchange threshold, so the channel-exchange path really runs. At random init
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 from collections.abc import Callable
@@ -136,6 +137,7 @@ def main() -> None:
         f"mkldnn {torch.backends.mkldnn.is_available()}, allocator tuned: {tuned}; {HEIGHT}x{WIDTH}, "
         f"batch 1, median of {args.iters} after {args.warmup} warm-up"
     )
+    load_before = os.getloadavg()[0]
     rows = []
     for name in POSE_NETS:
         with console.status(f"pose net {name}"):
@@ -198,6 +200,10 @@ def main() -> None:
     authors = by_name["mlf"]["fp32"]
     targets.add_row("mlf fp32 vs authors' ~120 ms", f"{authors:.1f}", "120", f"{authors / 120:.2f}", "")
     console.print(targets)
+    console.print(
+        f"1-min load average before/after: {load_before:.1f} / {os.getloadavg()[0]:.1f} on "
+        f"{os.cpu_count()} CPUs (other processes inflate the figures)"
+    )
 
 
 if __name__ == "__main__":

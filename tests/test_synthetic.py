@@ -351,9 +351,10 @@ def test_ground_hits_lie_on_the_terrain_and_kerb_levels():
         hit = np.isfinite(t)
         assert 0.3 < hit.mean() < 0.8 and t[hit].max() <= cfg.max_distance
         ox, oy, oz = rays.origin
-        x, y, z = ox + t * rays.dx, oy + t * rays.dy, oz + t * rays.dz
+        th, kind = t[hit], surface[hit]
+        x, y, z = ox + th * rays.dx[hit], oy + th * rays.dy[hit], oz + th * rays.dz[hit]
         above_road = -y - terrain.height(x, z)  # height above the road surface
-        np.testing.assert_allclose(above_road[surface == ROAD_SURFACE], 0.0, atol=1e-3)
-        np.testing.assert_allclose(above_road[surface == SIDEWALK], kerb, atol=1e-3)
-        on_kerb = above_road[surface == KERB]
+        np.testing.assert_allclose(above_road[kind == ROAD_SURFACE], 0.0, atol=1e-3)
+        np.testing.assert_allclose(above_road[kind == SIDEWALK], kerb, atol=1e-3)
+        on_kerb = above_road[kind == KERB]
         assert np.all((on_kerb > -1e-3) & (on_kerb < kerb + 1e-3))

@@ -15,6 +15,7 @@ source tensor changes (version counter, storage or dtype); parameters that are i
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import torch
@@ -23,6 +24,9 @@ import torch.nn.functional as F
 
 _enabled = True
 _MAX_SHAPES = 4  # packed variants kept per conv (one per input shape)
+# conv → {(input shape, id(bn)): _Packed}; outside the module so that deepcopy/pickling never see oneDNN
+# tensors, and dropped with the module.
+_CACHE: weakref.WeakKeyDictionary[nn.Conv2d, dict[tuple, _Packed]] = weakref.WeakKeyDictionary()
 
 
 def set_packed_inference(enabled: bool) -> None:
@@ -114,7 +118,7 @@ def conv(
     if conv.padding_mode != "zeros":
         x = F.pad(x, conv._reversed_padding_repeated_twice, mode=conv.padding_mode)
         padding = (0, 0)
-    cache: dict[tuple, _Packed] = conv.__dict__.setdefault("_fusionvo_packed", {})
+    cache = _CACHE.setdefault(conv, {})
     key = (tuple(x.shape), id(bn))
     tensors = _sources(conv, bn)
     entry = cache.get(key)
@@ -125,6 +129,15 @@ def conv(
     args = (list(padding), list(conv.stride), list(conv.dilation), conv.groups)
     if residual is not None:
         return torch.ops.mkldnn._convolution_pointwise.binary(
-            x, residual, entry.weight, entry.bias, *args, "add", None, None if post == "none" else post, [], ""
+            x,
+            residual,
+            entry.weight,
+            entry.bias,
+            *args,
+            "add",
+            None,
+            None if post == "none" else post,
+            [],
+            "",
         )
     return torch.ops.mkldnn._convolution_pointwise(x, entry.weight, entry.bias, *args, post, [], "")

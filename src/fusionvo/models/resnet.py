@@ -177,7 +177,9 @@ class BasicBlock(nn.Module):
         """Inference path (:mod:`fusionvo.models.packed`); the same function as :meth:`forward`."""
         if isinstance(self.bn2, nn.BatchNorm2d):  # one BN for all streams: fold it into the convs
             out = packed.conv(self.conv1, x, self.bn1, post="relu")
-            identity = x if self.downsample is None else packed.conv(self.downsample[0], x, self.downsample[1])
+            identity = (
+                x if self.downsample is None else packed.conv(self.downsample[0], x, self.downsample[1])
+            )
             return packed.conv(self.conv2, out, self.bn2, post="relu", residual=identity)
         # per-stream BNs: ONE shared conv call for all streams, then each stream's affine BN
         out = F.relu(self.bn1(packed.conv(self.conv1, x)), inplace=True)
