@@ -34,15 +34,19 @@ TARGET_MLF_BF16_REL = 0.02
 console = Console()
 
 
-def median_ms(fn: Callable[[], object], iters: int, warmup: int) -> float:
+def timings_ms(fn: Callable[[], object], iters: int, warmup: int) -> list[float]:
     for _ in range(warmup):
         fn()
     times = []
     for _ in range(iters):
         start = time.perf_counter()
         fn()
-        times.append(time.perf_counter() - start)
-    return 1000 * statistics.median(times)
+        times.append(1000 * (time.perf_counter() - start))
+    return times
+
+
+def median_ms(fn: Callable[[], object], iters: int, warmup: int) -> float:
+    return statistics.median(timings_ms(fn, iters, warmup))
 
 
 def frames(batch: int, seed: int = 0) -> tuple[torch.Tensor, ...]:
@@ -81,10 +85,10 @@ def bench_net(
     row = {"name": label, "params": sum(p.numel() for p in net.parameters())}
     with torch.inference_mode():
         reference = run(net)
-        set_precision(net, "fp32")
-        row["fp32"] = median_ms(lambda: run(net), iters, warmup)
-        set_precision(net, "bf16")
-        row["bf16"] = median_ms(lambda: run(net), iters, warmup)
+        for precision in ("fp32", "bf16"):
+            set_precision(net, precision)
+            times = timings_ms(lambda: run(net), iters, warmup)
+            row[precision], row[f"{precision} min"] = statistics.median(times), min(times)
         row["rel"] = relative(run(net), reference)
     return row
 
@@ -160,12 +164,14 @@ def main() -> None:
         raw_rel = undamped_mlf_rel()
 
     table = Table(title=f"inference, {HEIGHT}x{WIDTH}, batch 1 (ms per pair / per image)")
-    for column in ("net", "parameters", "fp32 ms", "bf16 ms", "fp32/bf16", "bf16 vs fp32 (rel.)"):
+    columns = ("net", "parameters", "fp32 ms", "(min)", "bf16 ms", "(min)", "fp32/bf16", "bf16 vs fp32")
+    for column in columns:
         table.add_column(column, justify="right")
     for row in rows:
         table.add_row(
-            row["name"], f"{row['params']:,}", f"{row['fp32']:.1f}", f"{row['bf16']:.1f}",
-            f"{row['fp32'] / row['bf16']:.2f}x", f"{100 * row['rel']:.2f} %",
+            row["name"], f"{row['params']:,}", f"{row['fp32']:.1f}", f"{row['fp32 min']:.1f}",
+            f"{row['bf16']:.1f}", f"{row['bf16 min']:.1f}", f"{row['fp32'] / row['bf16']:.2f}x",
+            f"{100 * row['rel']:.2f} %",
         )  # fmt: skip
     console.print(table)
     console.print(

@@ -167,6 +167,18 @@ def test_interrupted_generation_leaves_nothing_that_looks_complete(tmp_path, mon
     assert list(tmp_path.iterdir()) == []
 
 
+def test_stale_partial_of_a_killed_run_is_removed(tmp_path):
+    import subprocess
+
+    dead = subprocess.Popen(["true"])
+    dead.wait()  # a pid that no longer exists
+    stale = tmp_path / f".f.partial-{dead.pid}-deadbeef"
+    (stale / "sequences").mkdir(parents=True)
+    cfg = SyntheticConfig(**{**TINY, "num_val": 0, "num_test": 0, "frames": (2, 2), "workers": 1})
+    ensure_synthetic_dataset(cfg, tmp_path / "f", progress=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f"]
+
+
 def test_refuses_to_overwrite_foreign_directory(tmp_path):
     foreign = tmp_path / "mine"
     foreign.mkdir()
