@@ -222,3 +222,11 @@ def test_check_overrides_rejects_unknown_group_options() -> None:
         check_overrides(["fusion=rgb,rgbd"])
     with pytest.raises(ConfigError, match=r"unknown trainer option 'tpu'"):
         check_overrides(["trainer=tpu"])
+
+
+def test_ddp_in_a_local_multirun_is_refused(tiny_dataset: Path, tmp_path: Path) -> None:
+    base = [*tiny_train_overrides(tiny_dataset), "trainer=ddp_cpu", "hydra.mode=MULTIRUN"]
+    with pytest.raises(ConfigError, match=r"trainer.devices=2 .* hydra/launcher=basic: Lightning would relaunch"):
+        validate_config(compose_train(base, run_dir=tmp_path))
+    validate_config(compose_train([*base, "hydra/launcher=slurm"], run_dir=tmp_path))  # SLURM starts the ranks
+    validate_config(compose_train([*base[:-1]], run_dir=tmp_path))  # a single DDP run is fine

@@ -318,3 +318,43 @@ def test_config_errors_are_one_line_and_exit_code_2(args: list[str], message: st
     assert result.returncode == 2, result.stdout[-2000:] + result.stderr[-2000:]
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(message), result.stderr
+
+
+# ------------------------------------------------------------------------------ small pieces
+
+
+def test_val_pairs_run_the_depth_net_once_per_frame(tiny_dataset: Path, tmp_path: Path) -> None:
+    system = build_system(compose_train([*tiny_train_overrides(tiny_dataset), "fusion=rgb"], run_dir=tmp_path)).eval()
+    calls = []
+    system.depth_net.register_forward_hook(lambda module, args, out: calls.append(args[0].shape[0]))
+    torch.manual_seed(0)
+    clip = torch.rand(5, 3, *TINY_SIZE)
+    pairs = torch.stack([clip[:-1], clip[1:]], dim=1)  # 4 consecutive pairs, 5 distinct frames
+    consecutive = {"frames": pairs, "seq_id": torch.zeros(4, dtype=torch.long), "index": torch.arange(4)}
+    shuffled = {**consecutive, "index": torch.tensor([0, 2, 1, 3])}  # e.g. a DDP shard: not consecutive
+    with torch.no_grad():
+        fast = system.pair_disparities(consecutive)
+        general = system.pair_disparities(shuffled)
+    assert calls == [5, 8]
+    assert fast.shape == (4, 2, 1, *TINY_SIZE)
+    torch.testing.assert_close(fast, general, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(fast[1:, 0], fast[:-1, 1], rtol=0, atol=0)  # frame t+1 of pair t = frame t of t+1
+
+
+def test_straight_motion_baseline_is_exact_on_straight_ground_truth() -> None:
+    from fusionvo.trajectory import chain_relative_poses
+    from fusionvo.utils.run_files import straight_motion_baseline, straight_motion_trajectory
+
+    steps = np.broadcast_to(np.eye(4), (199, 4, 4)).copy()
+    steps[:, 2, 3] = 0.9
+    straight = chain_relative_poses(steps)
+    turning = steps.copy()
+    angle = np.deg2rad(0.5)  # a gentle left turn of 0.5° per frame
+    turning[:, 0, 0] = turning[:, 2, 2] = np.cos(angle)
+    turning[:, 0, 2], turning[:, 2, 0] = np.sin(angle), -np.sin(angle)
+    curve = chain_relative_poses(turning)
+    np.testing.assert_allclose(straight_motion_trajectory(curve)[-1, 2, 3], 0.9 * 199, rtol=1e-9)
+    result = straight_motion_baseline({"00": straight, "01": curve})
+    assert result["00"]["ate_rmse"] < 1e-9 and result["00"]["t_rel"] < 1e-6
+    assert result["01"]["ate_rmse"] > 1.0 and result["01"]["r_rel"] > 10.0  # a straight line misses a 100° arc
+    assert result["average"]["ate_rmse"] == pytest.approx((result["00"]["ate_rmse"] + result["01"]["ate_rmse"]) / 2)

@@ -3,6 +3,9 @@
 # hydra/launcher/slurm.yaml: tasks_per_node = devices, nodes = num_nodes); elsewhere torchrun's
 # variables (MASTER_ADDR, NODE_RANK, ...) are picked up the same way.
 # Batch size is per process: the effective batch is data.batch_size * devices * num_nodes.
+# One checkpoint and one metrics.json (rank 0); validation/test metrics gather every rank's pairs.
+# Sweeps: a local multirun cannot host DDP jobs (Lightning relaunches the command line per rank,
+# i.e. the whole sweep); sweep with hydra/launcher=slurm, or run multi-device jobs one at a time.
 defaults:
   - gpu
 

@@ -250,25 +250,41 @@ class FusionVOSystem(pl.LightningModule):
         metric = OdometryMetric(gt, alignment=self.hparams.alignment, sequences=sequences)
         return metric.to(self.device)
 
+    def pair_disparities(self, batch: dict[str, Any]) -> torch.Tensor:
+        """Scale-0 disparities ``(B, 2, 1, H, W)`` of val/test pairs ``frames (B, 2, 3, H, W)``.
+
+        A batch of consecutive pairs (t, t+1), (t+1, t+2), ... of one sequence holds B+1 distinct
+        frames: the depth net then runs on those only (what the sequential loaders give; DDP's
+        interleaved shards take the general path).
+        """
+        frames, seq_id, index = batch["frames"], batch["seq_id"], batch["index"]
+        consecutive = frames.shape[0] > 1 and bool(
+            ((seq_id[1:] == seq_id[:-1]) & (index[1:] == index[:-1] + 1)).all()
+        )
+        if not consecutive:
+            return self.predict_disparities(frames)[0]
+        disp = self.depth_net(torch.cat([frames[:, 0], frames[-1:, 1]])).disp[0]
+        return torch.stack([disp[:-1], disp[1:]], dim=1)
+
     def _eval_step(self, batch: dict[str, Any], odometry: OdometryMetric | None, depth: DepthMetric | None) -> Any:
         frames = batch["frames"]  # (B, 2, 3, H, W): t, t+1
-        disps = self.predict_disparities(frames)
-        (T,) = self.predict_poses(frames[:, 0], [frames[:, 1]], disps[0][:, 0], [disps[0][:, 1]])
+        disp = self.pair_disparities(batch)
+        (T,) = self.predict_poses(frames[:, 0], [frames[:, 1]], disp[:, 0], [disp[:, 1]])
         if odometry is not None:
             odometry.update(batch["seq_id"], batch["index"], invert_transform(T))
         if depth is not None and batch.get("depth_gt") is not None:
-            pred = disp_to_depth(disps[0][:, 0].float(), self.hparams.min_depth, self.hparams.max_depth)
+            pred = disp_to_depth(disp[:, 0].float(), self.hparams.min_depth, self.hparams.max_depth)
             depth.update(pred, batch["depth_gt"])
-        return disps
+        return disp
 
     def validation_step(self, batch: dict[str, Any], batch_idx: int) -> None:
-        disps = self._eval_step(batch, self.val_odometry, self.val_depth)
+        disp = self._eval_step(batch, self.val_odometry, self.val_depth)
         if batch_idx == 0 and not self.trainer.sanity_checking:
             k = min(self.hparams.num_log_images, batch["frames"].shape[0])
             self._send_images(
                 {
                     "val/input": _stack_rows([batch["frames"][i, 0] for i in range(k)]),
-                    "val/disparity": np.concatenate([colorize_disparity(disps[0][i, 0]) for i in range(k)]),
+                    "val/disparity": np.concatenate([colorize_disparity(disp[i, 0]) for i in range(k)]),
                 }
             )
 

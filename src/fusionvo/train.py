@@ -130,10 +130,33 @@ def validate_config(cfg: DictConfig) -> None:
         raise ConfigError("train=false needs ckpt_path=<checkpoint to test>")
     if not isinstance(cfg.get("seed"), int):
         raise ConfigError(f"seed={cfg.get('seed')!r}: expected an integer")
+    _check_distributed_sweep(cfg)
     if cfg.get("optimized_metric") not in ("t_rel", "r_rel", "ate_rmse", "rpe_trans", "rpe_rot"):
         raise ConfigError(
             f"optimized_metric={cfg.get('optimized_metric')!r}: expected one of t_rel, r_rel, ate_rmse, "
             f"rpe_trans, rpe_rot"
+        )
+
+
+def _num_processes(trainer_cfg: DictConfig) -> int:
+    devices = trainer_cfg.get("devices", 1)
+    per_node = len(devices) if OmegaConf.is_list(devices) else (int(devices) if str(devices).isdigit() else 1)
+    return per_node * int(trainer_cfg.get("num_nodes", 1) or 1)
+
+
+def _check_distributed_sweep(cfg: DictConfig) -> None:
+    """DDP inside a local multirun would relaunch the whole sweep once per rank (Lightning re-executes
+    the command line); on SLURM the ranks are SLURM tasks instead, which works."""
+    from hydra.core.hydra_config import HydraConfig
+
+    if not _is_multirun() or _num_processes(cfg.trainer) <= 1:
+        return
+    launcher = HydraConfig.get().runtime.choices.get("hydra/launcher")
+    if launcher not in ("slurm", "submitit_slurm"):
+        raise ConfigError(
+            f"trainer.devices={cfg.trainer.get('devices')} (num_nodes={cfg.trainer.get('num_nodes', 1)}) in a multirun "
+            f"with hydra/launcher={launcher}: Lightning would relaunch the whole sweep per rank; run multi-device "
+            f"jobs one at a time or sweep with hydra/launcher=slurm (tasks_per_node = devices)"
         )
 
 
@@ -275,6 +298,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     trainer = build_trainer(cfg)
     _log_config(trainer, cfg)
     if trainer.is_global_zero:
+        run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
 
     train_seconds = 0.0

@@ -222,7 +222,7 @@ class RgbPose(PoseNet):
         self.regressor = PoseRegressor(self.feature_size)
 
     def regress(self, rgb, depth):
-        return self.regressor(self.encoder(rgb)[-1].flatten(1))
+        return self.regressor(self.encoder.encode(rgb).flatten(1))
 
 
 class DepthPose(PoseNet):
@@ -238,7 +238,7 @@ class DepthPose(PoseNet):
         self.regressor = PoseRegressor(self.feature_size)
 
     def regress(self, rgb, depth):
-        return self.regressor(self.encoder(depth)[-1].flatten(1))
+        return self.regressor(self.encoder.encode(depth).flatten(1))
 
 
 class EarlyFusionPose(PoseNet):
@@ -253,7 +253,7 @@ class EarlyFusionPose(PoseNet):
         self.regressor = PoseRegressor(self.feature_size)
 
     def regress(self, rgb, depth):
-        return self.regressor(self.encoder(torch.cat([rgb, depth], dim=1))[-1].flatten(1))
+        return self.regressor(self.encoder.encode(torch.cat([rgb, depth], dim=1)).flatten(1))
 
 
 class LateFusionPose(PoseNet):
@@ -271,8 +271,8 @@ class LateFusionPose(PoseNet):
         self.alpha = nn.Parameter(torch.ones(2))
 
     def regress(self, rgb, depth):
-        rgb_pose = self.rgb_regressor(self.rgb_encoder(rgb)[-1].flatten(1))
-        depth_pose = self.depth_regressor(self.depth_encoder(depth)[-1].flatten(1))
+        rgb_pose = self.rgb_regressor(self.rgb_encoder.encode(rgb).flatten(1))
+        depth_pose = self.depth_regressor(self.depth_encoder.encode(depth).flatten(1))
         return _mix(self.alpha, rgb_pose, depth_pose)
 
 
@@ -298,8 +298,8 @@ class MiddleFusionPose(PoseNet):
         self.regressor = PoseRegressor(2 * embed_dim)
 
     def regress(self, rgb, depth):
-        rgb_feat = F.relu(self.rgb_embed(self.rgb_encoder(rgb)[-1].flatten(1)))
-        depth_feat = F.relu(self.depth_embed(self.depth_encoder(depth)[-1].flatten(1)))
+        rgb_feat = F.relu(self.rgb_embed(self.rgb_encoder.encode(rgb).flatten(1)))
+        depth_feat = F.relu(self.depth_embed(self.depth_encoder.encode(depth).flatten(1)))
         joint = torch.cat([rgb_feat, depth_feat], dim=1)
         return self.regressor(joint * torch.sigmoid(self.soft_fusion(joint)))
 
@@ -335,7 +335,7 @@ class MultiLayerFusionPose(PoseNet):
 
     def regress(self, rgb, depth):
         batch = rgb.shape[0]
-        poses = self.regressor(self.encoder([rgb, depth])[-1].flatten(1))
+        poses = self.regressor(self.encoder.encode([rgb, depth]).flatten(1))
         return _mix(self.alpha, poses[:batch], poses[batch:])
 
     def exchangeable_bn_scales(self) -> list[torch.Tensor]:

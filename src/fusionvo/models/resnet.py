@@ -130,6 +130,12 @@ class ChannelExchange(nn.Module):
         per_sample = mask.repeat_interleave(batch, dim=0)[:, :, None, None]
         return torch.where(per_sample, swapped, x)
 
+    def forward_channel_stacked(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """The same exchange with the streams stacked on channels: ``x`` ``(B, 2·C, H, W)``, ``mask`` ``(2, C)``."""
+        c = mask.shape[1]
+        swapped = torch.cat([x[:, c:], x[:, :c]], dim=1)
+        return torch.where(mask.reshape(1, 2 * c, 1, 1), swapped, x)
+
 
 def _make_bn(channels: int, num_streams: int, private_bn: bool) -> nn.Module:
     if num_streams > 1 and private_bn:
@@ -174,19 +180,19 @@ class BasicBlock(nn.Module):
         return F.relu(out + identity, inplace=True)
 
     def forward_packed(self, x: torch.Tensor) -> torch.Tensor:
-        """Inference path (:mod:`fusionvo.models.packed`); the same function as :meth:`forward`."""
-        if isinstance(self.bn2, nn.BatchNorm2d):  # one BN for all streams: fold it into the convs
-            out = packed.conv(self.conv1, x, self.bn1, post="relu")
-            identity = (
-                x if self.downsample is None else packed.conv(self.downsample[0], x, self.downsample[1])
-            )
-            return packed.conv(self.conv2, out, self.bn2, post="relu", residual=identity)
-        # per-stream BNs: ONE shared conv call for all streams, then each stream's affine BN
-        out = F.relu(self.bn1(packed.conv(self.conv1, x)), inplace=True)
-        out = self.bn2(packed.conv(self.conv2, out))
+        """Inference path (:mod:`fusionvo.models.packed`), the same function as :meth:`forward`.
+
+        With per-stream BNs ``x`` is ``(B, S·C, H, W)`` (streams stacked on channels), else as in
+        :meth:`forward`; the output has the same layout.
+        """
+        out = packed.conv(self.conv1, x, self.bn1, post="relu")
+        identity = x if self.downsample is None else packed.conv(self.downsample[0], x, self.downsample[1])
+        mask = None
         if self.exchange is not None:
-            out = self.exchange(out, self.bn2.scales())
-        identity = x if self.downsample is None else self.downsample[1](packed.conv(self.downsample[0], x))
+            mask = self.exchange.exchange_mask(self.bn2.scales())
+        if mask is None or not bool(mask.any()):
+            return packed.conv(self.conv2, out, self.bn2, post="relu", residual=identity)
+        out = self.exchange.forward_channel_stacked(packed.conv(self.conv2, out, self.bn2), mask)
         return out.add_(identity).relu_()
 
 
@@ -268,20 +274,38 @@ class ResNetTrunk(nn.Module):
         return x
 
     def forward(self, x: torch.Tensor | Sequence[torch.Tensor]) -> list[torch.Tensor]:
-        x = self.stack_streams(x)
-        fast = packed.active(self, x)
-        if not fast:
-            stem = F.relu(self.bn1(self.conv1(x)), inplace=True)
-        elif isinstance(self.bn1, nn.BatchNorm2d):
-            stem = packed.conv(self.conv1, x, self.bn1, post="relu")
-        else:
-            stem = F.relu(self.bn1(packed.conv(self.conv1, x)), inplace=True)
-        features = [stem]
-        out = self.maxpool(stem)
+        return self._run(self.stack_streams(x), last_only=False)
+
+    def encode(self, x: torch.Tensor | Sequence[torch.Tensor]) -> torch.Tensor:
+        """Only the last feature map ``(S·B, 512, H/32, W/32)`` (what the pose nets use)."""
+        return self._run(self.stack_streams(x), last_only=True)[-1]
+
+    def _run(self, x: torch.Tensor, last_only: bool) -> list[torch.Tensor]:
+        if packed.active(self, x):
+            return self._run_packed(x, last_only)
+        features = [F.relu(self.bn1(self.conv1(x)), inplace=True)]
+        out = self.maxpool(features[0])
+        for layer in (self.layer1, self.layer2, self.layer3, self.layer4):
+            out = layer(out)
+            features.append(out)
+        return features
+
+    def _run_packed(self, x: torch.Tensor, last_only: bool) -> list[torch.Tensor]:
+        # Per-stream BNs: streams go on the channel dim so that each conv is ONE grouped call with the
+        # streams' BNs folded in (see fusionvo.models.packed); back to the batch dim on the way out.
+        multi = isinstance(self.bn1, StreamBatchNorm2d)
+        if multi:
+            x = packed.streams_to_channels(x, self.num_streams)
+        features = [packed.conv(self.conv1, x, self.bn1, post="relu")]
+        out = self.maxpool(features[0])
         for layer in (self.layer1, self.layer2, self.layer3, self.layer4):
             for block in layer:
-                out = block.forward_packed(out) if fast else block(out)
+                out = block.forward_packed(out)
             features.append(out)
+        if last_only:
+            features = features[-1:]
+        if multi:
+            features = [packed.channels_to_streams(f, self.num_streams) for f in features]
         return features
 
     def exchange_modules(self) -> list[tuple[str, ChannelExchange, StreamBatchNorm2d]]:

@@ -1,1 +1,1 @@
-"""Helpers of the training entry point: logger media dispatch, run-directory files, resumable loading."""
+"""Helpers of the training entry point: media for the loggers, the run directory's files."""
