@@ -405,7 +405,7 @@ def test_bf16_matches_fp32(name):
     frames = _frames(seed=3)
     with torch.inference_mode():
         reference = net(*frames)
-        set_precision(net, "fp32")  # channels-last fp32: the same numbers
+        set_precision(net, "fp32")  # channels-last fp32: the packed path, the same numbers
         torch.testing.assert_close(net(*frames), reference, rtol=1e-4, atol=1e-7)
         set_precision(net, "bf16")
         assert module_precision(net) == "bf16"
@@ -421,11 +421,15 @@ def test_depth_net_bf16_matches_fp32():
     _calibrate(net, lambda n, step: n(_frames(seed=10 + step)[0]))
     rgb = _frames(seed=3)[0]
     with torch.inference_mode():
-        reference = net(rgb).disp
-        set_precision(net, "bf16")
+        reference = net(rgb).disp  # plain path (NCHW input)
+        set_precision(net, "fp32")  # channels-last: the packed path (fusionvo.models.packed)
+        for a, b in zip(net(rgb).disp, reference):
+            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+        set_precision(net, "bf16")  # new dtype and storage: re-packed, not the stale fp32 weights
         low = net(rgb).disp
     assert net.encoder.conv1.weight.is_contiguous(memory_format=torch.channels_last)
     for a, b in zip(low, reference):
+        assert a.dtype == torch.float32
         assert _relative(a, b) <= BF16_DISP_TOL
 
 
@@ -483,15 +487,14 @@ def _plain_and_packed(net: nn.Module, run) -> tuple[torch.Tensor, torch.Tensor]:
         return plain, run(net)
 
 
-@pytest.mark.parametrize("name", ["rgb", "mlf"])
-def test_packed_inference_matches_the_plain_path(name):
+def test_packed_inference_follows_weight_changes_and_exchanges():
+    # (every net's packed fp32 path is compared with the plain one in test_bf16_matches_fp32)
     torch.manual_seed(0)
-    net = build_pose_net(name, height=H, width=W)
+    net = build_pose_net("mlf", height=H, width=W)
     _calibrate(net, lambda n, step: n(*_frames(seed=10 + step)))
-    if name == "mlf":  # exercise the exchange inside the packed path too
-        with torch.no_grad():
-            for scales in net.exchangeable_bn_scales():
-                scales[::4] = 0.0
+    with torch.no_grad():  # exercise the exchange inside the packed path too
+        for scales in net.exchangeable_bn_scales():
+            scales[::4] = 0.0
     set_precision(net, "fp32")
     frames = _frames(seed=4)
     plain, fast = _plain_and_packed(net, lambda n: n(*frames))
@@ -503,18 +506,6 @@ def test_packed_inference_matches_the_plain_path(name):
     plain2, fast2 = _plain_and_packed(net, lambda n: n(*frames))
     torch.testing.assert_close(fast2, plain2, rtol=1e-4, atol=1e-7)
     assert _relative(plain2, plain) > 0.01
-
-
-def test_packed_depth_net_matches_the_plain_path_and_follows_precision():
-    torch.manual_seed(0)
-    net = _calibrate(DepthNet(), lambda n, step: n(_frames(seed=10 + step)[0]))
-    rgb = _frames(seed=4)[0]
-    set_precision(net, "fp32")
-    plain, fast = _plain_and_packed(net, lambda n: torch.cat([d.flatten() for d in n(rgb).disp]))
-    torch.testing.assert_close(fast, plain, rtol=1e-4, atol=1e-6)
-    set_precision(net, "bf16")  # new dtype and storage: re-packed, not the stale fp32 weights
-    plain16, fast16 = _plain_and_packed(net, lambda n: torch.cat([d.flatten() for d in n(rgb).disp]))
-    assert _relative(fast16, plain16) < BF16_DISP_TOL
 
 
 def test_packed_path_is_used_only_for_inference():

@@ -1,1 +1,3 @@
-# No callbacks at all (no checkpoints, no test on best): for throughput measurements.
+# None of fusionvo's callbacks (no best/last checkpoints of ours, no NaN guard, no RNG state, no
+# progress bar): for throughput measurements. Lightning still adds its default ModelCheckpoint
+# unless trainer.enable_checkpointing=false.

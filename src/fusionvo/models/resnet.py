@@ -131,7 +131,7 @@ class ChannelExchange(nn.Module):
         return torch.where(per_sample, swapped, x)
 
     def forward_channel_stacked(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """The same exchange with the streams stacked on channels: ``x`` ``(B, 2·C, H, W)``, ``mask`` ``(2, C)``."""
+        """Exchange with the streams stacked on channels: ``x`` ``(B, 2·C, H, W)``, ``mask`` ``(2, C)``."""
         c = mask.shape[1]
         swapped = torch.cat([x[:, c:], x[:, :c]], dim=1)
         return torch.where(mask.reshape(1, 2 * c, 1, 1), swapped, x)
