@@ -17,8 +17,10 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# The main job on the embedded default: the synthetic set (generated on first use), fusion=mlf,
+# the CPU budget setting; on a GPU: make train ARGS="trainer=gpu" or plain python -m fusionvo.train.
 train: $(STAMP)
-	$(BIN)/python -m fusionvo.train $(ARGS)
+	$(BIN)/python -m fusionvo.train experiment=synthetic_quick $(ARGS)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest $(ARGS)

@@ -20,6 +20,7 @@ import os
 import statistics
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import torch
 import torch.nn as nn
@@ -31,17 +32,63 @@ from fusionvo.models import POSE_NETS, DepthNet, build_pose_net, set_precision, 
 HEIGHT, WIDTH = 192, 640
 TARGETS_MS = {("mlf", "fp32"): 85.0, ("mlf", "bf16"): 40.0, ("depth net", "bf16"): 25.0}
 TARGET_MLF_BF16_REL = 0.02
-console = Console()
+console = Console(width=130)
+
+
+WAIT_IDLE_S = 0.0  # --wait-idle
+OTHERS: list[float] = []  # other processes' CPU share during each timed block
+
+
+def _cpu_jiffies() -> tuple[int, int] | None:
+    """(busy, total) jiffies of the whole machine from /proc/stat, or None off Linux."""
+    try:
+        fields = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:8]]
+    except (OSError, ValueError):
+        return None
+    return sum(fields) - fields[3] - fields[4], sum(fields)
+
+
+def _own_cpu_s() -> float:
+    t = os.times()
+    return t.user + t.system
+
+
+def others_share(fn: Callable[[], object]) -> tuple[object, float]:
+    """Run ``fn``; also return the share of the machine's CPU used by OTHER processes meanwhile."""
+    before, own = _cpu_jiffies(), _own_cpu_s()
+    result = fn()
+    after, own = _cpu_jiffies(), _own_cpu_s() - own
+    if before is None or after is None or after[1] == before[1]:
+        return result, float("nan")
+    hz = os.sysconf("SC_CLK_TCK")
+    busy, total = (after[0] - before[0]) / hz, (after[1] - before[1]) / hz
+    return result, max(0.0, (busy - own) / total)
+
+
+def wait_until_idle() -> None:
+    """With --wait-idle S: wait (up to S seconds) until other processes use < 10 % of the CPUs."""
+    deadline = time.monotonic() + WAIT_IDLE_S
+    while time.monotonic() < deadline:
+        _, share = others_share(lambda: time.sleep(1.0))
+        if not share >= 0.10:
+            return
 
 
 def timings_ms(fn: Callable[[], object], iters: int, warmup: int) -> list[float]:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(iters):
-        start = time.perf_counter()
-        fn()
-        times.append(1000 * (time.perf_counter() - start))
+    wait_until_idle()
+
+    def run() -> list[float]:
+        for _ in range(warmup):
+            fn()
+        times = []
+        for _ in range(iters):
+            start = time.perf_counter()
+            fn()
+            times.append(1000 * (time.perf_counter() - start))
+        return times
+
+    times, share = others_share(run)
+    OTHERS.append(share)
     return times
 
 
@@ -89,6 +136,7 @@ def bench_net(
             set_precision(net, precision)
             times = timings_ms(lambda: run(net), iters, warmup)
             row[precision], row[f"{precision} min"] = statistics.median(times), min(times)
+            row[f"{precision} others"] = OTHERS[-1]
         row["rel"] = relative(run(net), reference)
     return row
 
@@ -134,7 +182,15 @@ def main() -> None:
     parser.add_argument("--iters", type=int, default=10)
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--no-tune-allocator", action="store_true", help="keep glibc's default malloc")
+    parser.add_argument("--size", default="192x640", help="HxW (the targets refer to 192x640)")
+    parser.add_argument(
+        "--wait-idle", type=float, default=0.0, metavar="S",
+        help="before each timing, wait up to S seconds for other processes to leave the CPUs",
+    )  # fmt: skip
     args = parser.parse_args()
+    global HEIGHT, WIDTH, WAIT_IDLE_S
+    HEIGHT, WIDTH = (int(v) for v in args.size.split("x"))
+    WAIT_IDLE_S = args.wait_idle
     tuned = False if args.no_tune_allocator else tune_cpu_allocator()
     console.print(
         f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
@@ -164,19 +220,20 @@ def main() -> None:
         raw_rel = undamped_mlf_rel()
 
     table = Table(title=f"inference, {HEIGHT}x{WIDTH}, batch 1 (ms per pair / per image)")
-    columns = ("net", "parameters", "fp32 ms", "(min)", "bf16 ms", "(min)", "fp32/bf16", "bf16 vs fp32")
+    columns = ("net", "params", "fp32 ms", "min", "bf16 ms", "min", "fp32/bf16", "bf16 diff", "others' CPU")
     for column in columns:
         table.add_column(column, justify="right")
     for row in rows:
         table.add_row(
-            row["name"], f"{row['params']:,}", f"{row['fp32']:.1f}", f"{row['fp32 min']:.1f}",
+            row["name"], f"{row['params'] / 1e6:.2f} M", f"{row['fp32']:.1f}", f"{row['fp32 min']:.1f}",
             f"{row['bf16']:.1f}", f"{row['bf16 min']:.1f}", f"{row['fp32'] / row['bf16']:.2f}x",
-            f"{100 * row['rel']:.2f} %",
+            f"{100 * row['rel']:.2f} %", f"{100 * row['fp32 others']:.0f}/{100 * row['bf16 others']:.0f} %",
         )  # fmt: skip
     console.print(table)
+    console.print("parameter counts: " + ", ".join(f"{row['name']} {row['params']:,}" for row in rows))
     console.print(
         f"mlf training step, batch 4 (forward+backward+SGD): fp32 {train_fp32:.0f} ms, "
-        f"bf16 autocast {train_bf16:.0f} ms"
+        f"bf16 autocast {train_bf16:.0f} ms (others' CPU {100 * OTHERS[-2]:.0f}/{100 * OTHERS[-1]:.0f} %)"
     )
     console.print(
         f"mlf bf16 vs fp32 at random init (no damping): {100 * raw_rel:.2f} % (chaotic regime, see doc)"

@@ -13,7 +13,7 @@ hydra:
   mode: MULTIRUN
   sweeper:
     _target_: hydra_plugins.hydra_optuna_sweeper.optuna_sweeper.OptunaSweeper
-    # In memory: an RDB storage (sqlite:///...) fails with optuna 2.10 under SQLAlchemy 2.
+    # null = in memory; a shared study: storage=sqlite:///optuna.db (SQLAlchemy 1.x pinned for optuna 2.x)
     storage: null
     study_name: mlf_optuna
     n_jobs: 1

@@ -225,7 +225,13 @@ def build_trainer(cfg: DictConfig):
     """The Lightning Trainer with the configured callbacks and loggers."""
     from hydra.utils import instantiate
 
+    from lightning.pytorch.callbacks import ProgressBar
+
     callbacks = _instantiate_all(cfg.get("callbacks"), "callback")
+    if not cfg.trainer.get("enable_progress_bar", True):
+        # trainer.enable_progress_bar=false means "no bar": drop the configured one rather than
+        # letting Lightning reject the combination.
+        callbacks = [c for c in callbacks if not isinstance(c, ProgressBar)]
     loggers = _instantiate_all(cfg.get("logger"), "logger")
     return instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
 
