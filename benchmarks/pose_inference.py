@@ -16,8 +16,11 @@ the exchange threshold, so the channel-exchange path really runs. At random init
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -177,6 +180,40 @@ def undamped_mlf_rel() -> float:
         return relative(run(net), reference)
 
 
+CHILDREN = (*POSE_NETS, "depth net", "training", "mlf raw")
+
+
+def measure(child: str, iters: int, warmup: int) -> dict:
+    """One row, measured in this (fresh) process."""
+    torch.manual_seed(0)
+    if child in POSE_NETS:
+        net, run = build_pose_net(child, height=HEIGHT, width=WIDTH), pose_runner()
+        condition(net, run)
+        return bench_net(child, net, run, iters, warmup)
+    if child == "depth net":
+        net = DepthNet()
+        condition(net, depth_runner)
+        return bench_net(child, net, depth_runner, iters, warmup)
+    if child == "training":
+        fp32 = training_step_ms(iters, warmup, autocast=False)
+        bf16 = training_step_ms(iters, warmup, autocast=True)
+        return {"fp32": fp32, "bf16": bf16, "others": OTHERS[-2:]}
+    if child == "mlf raw":
+        return {"rel": undamped_mlf_rel()}
+    raise ValueError(f"unknown child {child!r}; valid: {', '.join(CHILDREN)}")
+
+
+def run_child(child: str, argv: list[str]) -> dict:
+    """Each net in its own process, so that no row inherits another's heap or caches."""
+    done = subprocess.run(
+        [sys.executable, str(Path(__file__).resolve()), "--child", child, *argv],
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    if done.returncode != 0:
+        raise RuntimeError(f"benchmark child {child!r} failed:\n{done.stderr[-3000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--iters", type=int, default=10)
@@ -187,37 +224,27 @@ def main() -> None:
         "--wait-idle", type=float, default=0.0, metavar="S",
         help="before each timing, wait up to S seconds for other processes to leave the CPUs",
     )  # fmt: skip
-    args = parser.parse_args()
+    parser.add_argument("--child", choices=CHILDREN, help=argparse.SUPPRESS)
+    args, passthrough = parser.parse_args(), sys.argv[1:]
     global HEIGHT, WIDTH, WAIT_IDLE_S
     HEIGHT, WIDTH = (int(v) for v in args.size.split("x"))
     WAIT_IDLE_S = args.wait_idle
     tuned = False if args.no_tune_allocator else tune_cpu_allocator()
+    if args.child is not None:
+        print(json.dumps(measure(args.child, args.iters, args.warmup)))
+        return
     console.print(
         f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
         f"mkldnn {torch.backends.mkldnn.is_available()}, allocator tuned: {tuned}; {HEIGHT}x{WIDTH}, "
-        f"batch 1, median of {args.iters} after {args.warmup} warm-up"
+        f"batch 1, median of {args.iters} after {args.warmup} warm-up, one process per net"
     )
     load_before = os.getloadavg()[0]
-    rows = []
-    for name in POSE_NETS:
-        with console.status(f"pose net {name}"):
-            torch.manual_seed(0)
-            net = build_pose_net(name, height=HEIGHT, width=WIDTH)
-            run = pose_runner()
-            condition(net, run)
-            rows.append(bench_net(name, net, run, args.iters, args.warmup))
-        del net
-    with console.status("depth net"):
-        torch.manual_seed(0)
-        net = DepthNet()
-        condition(net, depth_runner)
-        rows.append(bench_net("depth net", net, depth_runner, args.iters, args.warmup))
-        del net
-    with console.status("mlf training step"):
-        train_fp32 = training_step_ms(args.iters, args.warmup, autocast=False)
-        train_bf16 = training_step_ms(args.iters, args.warmup, autocast=True)
-    with console.status("mlf bf16 at random init"):
-        raw_rel = undamped_mlf_rel()
+    results = {}
+    for child in CHILDREN:
+        with console.status(f"measuring {child}"):
+            results[child] = run_child(child, passthrough)
+    rows = [results[name] for name in (*POSE_NETS, "depth net")]
+    train, raw_rel = results["training"], results["mlf raw"]["rel"]
 
     table = Table(title=f"inference, {HEIGHT}x{WIDTH}, batch 1 (ms per pair / per image)")
     columns = ("net", "params", "fp32 ms", "min", "bf16 ms", "min", "fp32/bf16", "bf16 diff", "others' CPU")
@@ -231,9 +258,10 @@ def main() -> None:
         )  # fmt: skip
     console.print(table)
     console.print("parameter counts: " + ", ".join(f"{row['name']} {row['params']:,}" for row in rows))
+    others = "/".join(f"{100 * v:.0f}" for v in train["others"])
     console.print(
-        f"mlf training step, batch 4 (forward+backward+SGD): fp32 {train_fp32:.0f} ms, "
-        f"bf16 autocast {train_bf16:.0f} ms (others' CPU {100 * OTHERS[-2]:.0f}/{100 * OTHERS[-1]:.0f} %)"
+        f"mlf training step, batch 4 (forward+backward+SGD): fp32 {train['fp32']:.0f} ms, "
+        f"bf16 autocast {train['bf16']:.0f} ms (others' CPU {others} %)"
     )
     console.print(
         f"mlf bf16 vs fp32 at random init (no damping): {100 * raw_rel:.2f} % (chaotic regime, see doc)"
@@ -245,20 +273,15 @@ def main() -> None:
         targets.add_column(column, justify="right")
     for (name, precision), target in TARGETS_MS.items():
         measured = by_name[name][precision]
+        met = "yes" if measured <= target else "NO"
         targets.add_row(
-            f"{name} {precision} ms",
-            f"{measured:.1f}",
-            f"{target:.0f}",
-            f"{measured / target:.2f}",
-            "yes" if measured <= target else "NO",
+            f"{name} {precision} ms", f"{measured:.1f}", f"{target:.0f}", f"{measured / target:.2f}", met
         )
     rel = by_name["mlf"]["rel"]
+    met = "yes" if rel <= TARGET_MLF_BF16_REL else "NO"
+    target_rel = f"{100 * TARGET_MLF_BF16_REL:.0f} %"
     targets.add_row(
-        "mlf bf16 pose rel. diff",
-        f"{100 * rel:.2f} %",
-        f"{100 * TARGET_MLF_BF16_REL:.0f} %",
-        f"{rel / TARGET_MLF_BF16_REL:.2f}",
-        "yes" if rel <= TARGET_MLF_BF16_REL else "NO",
+        "mlf bf16 pose rel. diff", f"{100 * rel:.2f} %", target_rel, f"{rel / TARGET_MLF_BF16_REL:.2f}", met
     )
     authors = by_name["mlf"]["fp32"]
     targets.add_row("mlf fp32 vs authors' ~120 ms", f"{authors:.1f}", "120", f"{authors / 120:.2f}", "")

@@ -487,14 +487,21 @@ def _plain_and_packed(net: nn.Module, run) -> tuple[torch.Tensor, torch.Tensor]:
         return plain, run(net)
 
 
-def test_packed_inference_follows_weight_changes_and_exchanges():
+@pytest.mark.parametrize("exchange", ["paper", "release"])
+def test_packed_inference_follows_weight_changes_and_exchanges(exchange):
     # (every net's packed fp32 path is compared with the plain one in test_bf16_matches_fp32)
     torch.manual_seed(0)
-    net = build_pose_net("mlf", height=H, width=W)
+    net = build_pose_net("mlf", height=H, width=W, exchange=exchange)
     _calibrate(net, lambda n, step: n(*_frames(seed=10 + step)))
     with torch.no_grad():  # exercise the exchange inside the packed path too
         for scales in net.exchangeable_bn_scales():
             scales[::4] = 0.0
+        if exchange == "release":  # some channels swapped by BOTH streams
+            for _, _, bn in net.encoder.exchange_modules():
+                bn[0].weight[-3:] = 0.0
+                bn[1].weight[-3:] = 0.0
+                bn[1].weight[:2] = 0.0
+                bn[0].weight[:2] = 0.0
     set_precision(net, "fp32")
     frames = _frames(seed=4)
     plain, fast = _plain_and_packed(net, lambda n: n(*frames))

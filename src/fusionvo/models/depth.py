@@ -92,7 +92,8 @@ class DepthDecoder(nn.Module):
             x = stage(x, features[level - 1] if level > 0 else None)
             if level < NUM_SCALES:
                 head = self.heads[level]
-                fast = packed.active(self, x)
+                # one output channel: in bf16 oneDNN's plain path is ~2x faster than the packed one
+                fast = packed.active(self, x) and x.dtype == torch.float32
                 disp[level] = packed.conv(head, x, post="sigmoid") if fast else torch.sigmoid(head(x))
         return disp  # type: ignore[return-value]
 

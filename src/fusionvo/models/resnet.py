@@ -130,11 +130,23 @@ class ChannelExchange(nn.Module):
         per_sample = mask.repeat_interleave(batch, dim=0)[:, :, None, None]
         return torch.where(per_sample, swapped, x)
 
-    def forward_channel_stacked(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """Exchange with the streams stacked on channels: ``x`` ``(B, 2·C, H, W)``, ``mask`` ``(2, C)``."""
+    def exchange_into_sum(
+        self, summed: torch.Tensor, identity: torch.Tensor, mask: torch.Tensor
+    ) -> torch.Tensor:
+        """Channel exchange applied after the residual add, in place, streams stacked on channels.
+
+        ``summed`` ``(B, 2·C, H, W)`` = BN output + ``identity``; ``mask`` ``(2, C)``. An exchanged channel
+        of stream k becomes ``BN_other + identity_k = summed_other - identity_other + identity_k``; only
+        the exchanged channels are touched (the packed path fuses the add into the conv).
+        """
         c = mask.shape[1]
-        swapped = torch.cat([x[:, c:], x[:, :c]], dim=1)
-        return torch.where(mask.reshape(1, 2 * c, 1, 1), swapped, x)
+        take0 = mask[0].nonzero().flatten()  # stream 0's channels coming from stream 1
+        take1 = mask[1].nonzero().flatten()
+        new0 = summed[:, c + take0] - identity[:, c + take0] + identity[:, take0]
+        new1 = summed[:, take1] - identity[:, take1] + identity[:, c + take1]
+        summed.index_copy_(1, take0, new0)
+        summed.index_copy_(1, c + take1, new1)
+        return summed
 
 
 def _make_bn(channels: int, num_streams: int, private_bn: bool) -> nn.Module:
@@ -192,8 +204,8 @@ class BasicBlock(nn.Module):
             mask = self.exchange.exchange_mask(self.bn2.scales())
         if mask is None or not bool(mask.any()):
             return packed.conv(self.conv2, out, self.bn2, post="relu", residual=identity)
-        out = self.exchange.forward_channel_stacked(packed.conv(self.conv2, out, self.bn2), mask)
-        return out.add_(identity).relu_()
+        summed = packed.conv(self.conv2, out, self.bn2, residual=identity)
+        return self.exchange.exchange_into_sum(summed, identity, mask).relu_()
 
 
 class ResNetTrunk(nn.Module):
