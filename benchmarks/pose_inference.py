@@ -43,9 +43,12 @@ OTHERS: list[float] = []  # other processes' CPU share during each timed block
 
 
 def _cpu_jiffies() -> tuple[int, int] | None:
-    """(busy, total) jiffies of the whole machine from /proc/stat, or None off Linux."""
+    """(busy, total) jiffies of the whole machine from /proc/stat, or None off Linux.
+
+    Busy includes the hypervisor's steal time (CPU taken by other guests).
+    """
     try:
-        fields = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:8]]
+        fields = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:9]]
     except (OSError, ValueError):
         return None
     return sum(fields) - fields[3] - fields[4], sum(fields)

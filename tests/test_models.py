@@ -515,6 +515,23 @@ def test_packed_inference_follows_weight_changes_and_exchanges(exchange):
     assert _relative(plain2, plain) > 0.01
 
 
+def test_packed_two_stream_trunk_returns_every_feature_like_the_plain_path():
+    torch.manual_seed(0)
+    trunk = ResNetTrunk((3, 3), num_streams=2, exchange=ExchangeSpec(0.02, "paper"))
+    _calibrate(trunk, lambda n, step: n(torch.rand(4, 6, H, W)))
+    with torch.no_grad():
+        trunk.layer2[0].bn2[0].weight[:10] = 0.0
+    set_precision(trunk, "fp32")
+    x = torch.rand(4, 6, H, W).contiguous(memory_format=torch.channels_last)
+    plain, fast = _plain_and_packed(trunk, lambda n: n(x))
+    assert len(fast) == 5
+    for a, b in zip(fast, plain):
+        assert a.shape == b.shape
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)
+    with torch.inference_mode():
+        torch.testing.assert_close(trunk.encode(list(x.chunk(2))), plain[-1], rtol=1e-4, atol=1e-4)
+
+
 def test_packed_path_is_used_only_for_inference():
     conv = nn.Conv2d(4, 4, 3, padding=1).eval()
     x = torch.rand(1, 4, 8, 8).contiguous(memory_format=torch.channels_last)

@@ -161,8 +161,8 @@ def streams_to_channels(x: torch.Tensor, num_streams: int) -> torch.Tensor:
     """``(S·B, C, H, W)`` (streams on the batch) → channels-last ``(B, S·C, H, W)``."""
     sb, c, h, w = x.shape
     stacked = x.reshape(num_streams, sb // num_streams, c, h, w).permute(1, 0, 2, 3, 4)
-    out = torch.empty((sb // num_streams, num_streams * c, h, w), dtype=x.dtype, device=x.device)
-    out = out.contiguous(memory_format=torch.channels_last)
+    shape = (sb // num_streams, num_streams * c, h, w)
+    out = torch.empty(shape, dtype=x.dtype, device=x.device, memory_format=torch.channels_last)
     out.view(sb // num_streams, num_streams, c, h, w).copy_(stacked)
     return out
 
@@ -171,7 +171,7 @@ def channels_to_streams(x: torch.Tensor, num_streams: int) -> torch.Tensor:
     """Inverse of :func:`streams_to_channels`: ``(B, S·C, H, W)`` → channels-last ``(S·B, C, H, W)``."""
     b, sc, h, w = x.shape
     c = sc // num_streams
-    out = torch.empty((num_streams * b, c, h, w), dtype=x.dtype, device=x.device)
-    out = out.contiguous(memory_format=torch.channels_last)
+    shape = (num_streams * b, c, h, w)
+    out = torch.empty(shape, dtype=x.dtype, device=x.device, memory_format=torch.channels_last)
     out.view(num_streams, b, c, h, w).copy_(x.view(b, num_streams, c, h, w).transpose(0, 1))
     return out

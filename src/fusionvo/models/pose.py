@@ -108,28 +108,32 @@ class PoseNet(nn.Module):
                 f"(the net was built for {self.height}x{self.width}), got {tuple(x.shape)}"
             )
 
-    def _cast(self, x: torch.Tensor) -> torch.Tensor:
-        """Match the dtype and memory format of the net's first conv (see ``set_precision``)."""
+    def _pair_buffer(self, like: torch.Tensor, channels: int) -> torch.Tensor:
+        """An empty ``(B, channels, H, W)`` input in the dtype / memory format of the net's first conv."""
         weight = next(m.weight for m in self.modules() if isinstance(m, nn.Conv2d))
-        x = x.to(weight.dtype)
-        if weight.is_contiguous(memory_format=torch.channels_last):
-            x = x.contiguous(memory_format=torch.channels_last)
-        return x
+        channels_last = weight.is_contiguous(memory_format=torch.channels_last)
+        layout = torch.channels_last if channels_last else torch.contiguous_format
+        shape = (like.shape[0], channels, *like.shape[2:])
+        return torch.empty(shape, dtype=weight.dtype, device=like.device, memory_format=layout)
 
     def rgb_pair(self, first: torch.Tensor, second: torch.Tensor) -> torch.Tensor:
         """``(B, 3, H, W)`` ×2 → ``(B, 6, H, W)``, normalised if ``normalize_rgb``."""
-        pair = torch.cat([first, second], dim=1)
+        pair = self._pair_buffer(first, 6)  # filled in place: no concatenate-then-convert copies
         if self.normalize_rgb:
-            pair = (pair - RGB_MEAN) / RGB_STD
-        return self._cast(pair)
+            first, second = (first - RGB_MEAN) / RGB_STD, (second - RGB_MEAN) / RGB_STD
+        pair[:, :3] = first
+        pair[:, 3:] = second
+        return pair
 
     def depth_pair(
         self, first: torch.Tensor, second: torch.Tensor, channels: int | None = None
     ) -> torch.Tensor:
         """``(B, 1, H, W)`` ×2 → ``(B, 2·c, H, W)``, each disparity repeated to ``c`` channels."""
         c = self.depth_channels if channels is None else channels
-        pair = torch.cat([first.expand(-1, c, -1, -1), second.expand(-1, c, -1, -1)], dim=1)
-        return self._cast(pair)
+        pair = self._pair_buffer(first, 2 * c)
+        pair[:, :c] = first
+        pair[:, c:] = second
+        return pair
 
     # ---------------------------------------------------------------------------------- forward
     def forward(
