@@ -1,6 +1,6 @@
 """CPU inference speed of the six pose nets and the depth net at 192×640, batch 1, fp32 and bf16.
 
-    .venv/bin/python benchmarks/pose_inference.py [--iters 10] [--warmup 3] [--no-tune-allocator]
+    .venv/bin/python benchmarks/pose_inference.py [--iters 20] [--warmup 3] [--no-tune-allocator]
 
 Prints the median ms per pair (torch.inference_mode), the bf16/fp32 relative difference of the output,
 one mlf training step (batch 4, forward + backward), the parameter counts, and the ratios against the
@@ -219,7 +219,7 @@ def run_child(child: str, argv: list[str]) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--iters", type=int, default=10)
+    parser.add_argument("--iters", type=int, default=20)
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--no-tune-allocator", action="store_true", help="keep glibc's default malloc")
     parser.add_argument("--size", default="192x640", help="HxW (the targets refer to 192x640)")
