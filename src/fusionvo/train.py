@@ -224,7 +224,6 @@ def _instantiate_all(section: DictConfig | None, what: str) -> list[Any]:
 def build_trainer(cfg: DictConfig):
     """The Lightning Trainer with the configured callbacks and loggers."""
     from hydra.utils import instantiate
-
     from lightning.pytorch.callbacks import ProgressBar
 
     callbacks = _instantiate_all(cfg.get("callbacks"), "callback")
