@@ -183,7 +183,7 @@ def undamped_mlf_rel() -> float:
         return relative(run(net), reference)
 
 
-CHILDREN = (*POSE_NETS, "depth net", "training", "mlf raw")
+CHILDREN = (*POSE_NETS, "depth_net", "training", "mlf_raw")
 
 
 def measure(child: str, iters: int, warmup: int) -> dict:
@@ -193,15 +193,15 @@ def measure(child: str, iters: int, warmup: int) -> dict:
         net, run = build_pose_net(child, height=HEIGHT, width=WIDTH), pose_runner()
         condition(net, run)
         return bench_net(child, net, run, iters, warmup)
-    if child == "depth net":
+    if child == "depth_net":
         net = DepthNet()
         condition(net, depth_runner)
-        return bench_net(child, net, depth_runner, iters, warmup)
+        return bench_net("depth net", net, depth_runner, iters, warmup)
     if child == "training":
         fp32 = training_step_ms(iters, warmup, autocast=False)
         bf16 = training_step_ms(iters, warmup, autocast=True)
         return {"fp32": fp32, "bf16": bf16, "others": OTHERS[-2:]}
-    if child == "mlf raw":
+    if child == "mlf_raw":
         return {"rel": undamped_mlf_rel()}
     raise ValueError(f"unknown child {child!r}; valid: {', '.join(CHILDREN)}")
 
@@ -227,8 +227,18 @@ def main() -> None:
         "--wait-idle", type=float, default=0.0, metavar="S",
         help="before each timing, wait up to S seconds for other processes to leave the CPUs",
     )  # fmt: skip
+    parser.add_argument(
+        "--only", default=",".join(CHILDREN),
+        help=f"comma-separated subset of {','.join(CHILDREN)} (default: all)",
+    )  # fmt: skip
     parser.add_argument("--child", choices=CHILDREN, help=argparse.SUPPRESS)
-    args, passthrough = parser.parse_args(), sys.argv[1:]
+    args = parser.parse_args()
+    passthrough = ["--iters", str(args.iters), "--warmup", str(args.warmup), "--size", args.size]
+    passthrough += ["--wait-idle", str(args.wait_idle)] + (["--no-tune-allocator"] * args.no_tune_allocator)
+    selected = [c for c in args.only.split(",") if c]
+    for child in selected:
+        if child not in CHILDREN:
+            raise SystemExit(f"--only: unknown part {child!r}; valid: {', '.join(CHILDREN)}")
     global HEIGHT, WIDTH, WAIT_IDLE_S
     HEIGHT, WIDTH = (int(v) for v in args.size.split("x"))
     WAIT_IDLE_S = args.wait_idle
@@ -243,11 +253,19 @@ def main() -> None:
     )
     load_before = os.getloadavg()[0]
     results = {}
-    for child in CHILDREN:
+    for child in selected:
         with console.status(f"measuring {child}"):
             results[child] = run_child(child, passthrough)
-    rows = [results[name] for name in (*POSE_NETS, "depth net")]
-    train, raw_rel = results["training"], results["mlf raw"]["rel"]
+    rows = [results[name] for name in (*POSE_NETS, "depth_net") if name in results]
+    report(rows, results.get("training"), results.get("mlf_raw"))
+    console.print(
+        f"1-min load average before/after: {load_before:.1f} / {os.getloadavg()[0]:.1f} on "
+        f"{os.cpu_count()} CPUs (other processes inflate the figures)"
+    )
+
+
+def report(rows: list[dict], train: dict | None, raw: dict | None) -> None:
+    """Print the tables: per-net timings, training step, and the targets that the rows cover."""
 
     table = Table(title=f"inference, {HEIGHT}x{WIDTH}, batch 1 (ms per pair / per image)")
     columns = ("net", "params", "fp32 ms", "min", "bf16 ms", "min", "fp32/bf16", "bf16 diff", "others' CPU")
@@ -261,38 +279,38 @@ def main() -> None:
         )  # fmt: skip
     console.print(table)
     console.print("parameter counts: " + ", ".join(f"{row['name']} {row['params']:,}" for row in rows))
-    others = "/".join(f"{100 * v:.0f}" for v in train["others"])
-    console.print(
-        f"mlf training step, batch 4 (forward+backward+SGD): fp32 {train['fp32']:.0f} ms, "
-        f"bf16 autocast {train['bf16']:.0f} ms (others' CPU {others} %)"
-    )
-    console.print(
-        f"mlf bf16 vs fp32 at random init (no damping): {100 * raw_rel:.2f} % (chaotic regime, see doc)"
-    )
+    if train is not None:
+        others = "/".join(f"{100 * v:.0f}" for v in train["others"])
+        console.print(
+            f"mlf training step, batch 4 (forward+backward+SGD): fp32 {train['fp32']:.0f} ms, "
+            f"bf16 autocast {train['bf16']:.0f} ms (others' CPU {others} %)"
+        )
+    if raw is not None:
+        console.print(
+            f"mlf bf16 vs fp32 at random init (no damping): {100 * raw['rel']:.2f} % (chaotic, see doc)"
+        )
 
     by_name = {row["name"]: row for row in rows}
     targets = Table(title="targets (ratio = measured / target; ≤ 1 meets it)")
     for column in ("figure", "measured", "target", "ratio", "met"):
         targets.add_column(column, justify="right")
     for (name, precision), target in TARGETS_MS.items():
+        if name not in by_name:
+            continue
         measured = by_name[name][precision]
         met = "yes" if measured <= target else "NO"
         targets.add_row(
             f"{name} {precision} ms", f"{measured:.1f}", f"{target:.0f}", f"{measured / target:.2f}", met
         )
-    rel = by_name["mlf"]["rel"]
-    met = "yes" if rel <= TARGET_MLF_BF16_REL else "NO"
-    target_rel = f"{100 * TARGET_MLF_BF16_REL:.0f} %"
-    targets.add_row(
-        "mlf bf16 pose rel. diff", f"{100 * rel:.2f} %", target_rel, f"{rel / TARGET_MLF_BF16_REL:.2f}", met
-    )
-    authors = by_name["mlf"]["fp32"]
-    targets.add_row("mlf fp32 vs authors' ~120 ms", f"{authors:.1f}", "120", f"{authors / 120:.2f}", "")
+    if "mlf" in by_name:
+        rel = by_name["mlf"]["rel"]
+        met = "yes" if rel <= TARGET_MLF_BF16_REL else "NO"
+        target_rel = f"{100 * TARGET_MLF_BF16_REL:.0f} %"
+        ratio = f"{rel / TARGET_MLF_BF16_REL:.2f}"
+        targets.add_row("mlf bf16 pose rel. diff", f"{100 * rel:.2f} %", target_rel, ratio, met)
+        authors = by_name["mlf"]["fp32"]
+        targets.add_row("mlf fp32 vs authors' ~120 ms", f"{authors:.1f}", "120", f"{authors / 120:.2f}", "")
     console.print(targets)
-    console.print(
-        f"1-min load average before/after: {load_before:.1f} / {os.getloadavg()[0]:.1f} on "
-        f"{os.cpu_count()} CPUs (other processes inflate the figures)"
-    )
 
 
 if __name__ == "__main__":
