@@ -28,6 +28,10 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 _enabled = True
+# private oneDNN entry points (used by inductor too); without them the plain path is taken
+_AVAILABLE = hasattr(torch.ops.mkldnn, "_convolution_pointwise") and hasattr(
+    torch._C._nn, "mkldnn_reorder_conv2d_weight"
+)
 _MAX_SHAPES = 4  # packed variants kept per conv (one per input shape)
 POSTS = ("none", "relu", "sigmoid")
 
@@ -42,6 +46,7 @@ def active(module: nn.Module, x: torch.Tensor) -> bool:
     """Whether ``module`` may run its packed-inference path on input ``x`` ``(N, C, H, W)``."""
     return (
         _enabled
+        and _AVAILABLE
         and not module.training
         and not torch.is_grad_enabled()
         and x.device.type == "cpu"
