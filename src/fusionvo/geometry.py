@@ -239,3 +239,19 @@ def view_synthesis(
     grid = pixels_to_grid(pix, h, w)
     valid = (grid.abs() <= 1.0).all(dim=-1).unsqueeze(1) & (z > _MIN_Z)
     return WarpResult(warped=sample_with_grid(source, grid), grid=grid, valid=valid, projected_depth=z)
+
+
+def disp_to_depth(
+    disp: torch.Tensor, min_depth: float = 0.1, max_depth: float = 100.0
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sigmoid disparity in ``[0, 1]`` → ``(scaled_disp, depth)``, depth in ``[min_depth, max_depth]``
+    (Monodepth2's scaling: ``scaled_disp = 1/max + (1/min − 1/max)·disp``, ``depth = 1/scaled_disp``).
+
+    Args:
+        disp: ``(B, 1, H, W)`` sigmoid output of the depth net.
+    """
+    if not 0 < min_depth < max_depth:
+        raise ValueError(f"need 0 < min_depth < max_depth, got min_depth={min_depth}, max_depth={max_depth}")
+    min_disp, max_disp = 1.0 / max_depth, 1.0 / min_depth
+    scaled_disp = min_disp + (max_disp - min_disp) * disp
+    return scaled_disp, 1.0 / scaled_disp

@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from fusionvo.geometry import sample_with_grid, view_synthesis
+from fusionvo.geometry import disp_to_depth, sample_with_grid, view_synthesis
 
 # SSIM stabilisers for images in [0, 1] (Wang et al. 2004, K1 = 0.01, K2 = 0.03).
 _SSIM_C1 = 0.01**2
@@ -150,12 +150,6 @@ def channel_exchange_regulariser(scales: Sequence[torch.Tensor], alpha: float) -
             )
         total = total + gamma.abs().sum() - alpha * (gamma - gamma.mean()).abs().sum()
     return total
-
-
-def _disp_to_depth(disp: torch.Tensor, min_depth: float, max_depth: float) -> torch.Tensor:
-    """Sigmoid disparity → depth as Monodepth2: ``1 / (1/max + (1/min − 1/max)·disp)``."""
-    min_disp, max_disp = 1.0 / max_depth, 1.0 / min_depth
-    return 1.0 / (min_disp + (max_disp - min_disp) * disp)
 
 
 def _full_precision(x: torch.Tensor) -> torch.Tensor:
@@ -319,7 +313,7 @@ class SelfSupervisedLoss(nn.Module):
         warped0: list[torch.Tensor] = []
         automask0 = target.new_ones(b, 1, h, w)
         for s in range(self.num_scales):
-            depth = _disp_to_depth(_upsample(target_disps[s], full), self.min_depth, self.max_depth)
+            depth = disp_to_depth(_upsample(target_disps[s], full), self.min_depth, self.max_depth)[1]
             warp = view_synthesis(src_stack, depth.repeat(num_src, 1, 1, 1), T_stack, K_rep, K_inv_rep)
 
             # Photometric: per-pixel minimum over [identity errors..., reprojection errors...].
@@ -333,7 +327,7 @@ class SelfSupervisedLoss(nn.Module):
 
             # Geometric consistency: per-pixel min over the sources that see the pixel, on kept pixels.
             src_depth = torch.cat(
-                [_disp_to_depth(_upsample(d[s], full), self.min_depth, self.max_depth) for d in source_disps],
+                [disp_to_depth(_upsample(d[s], full), self.min_depth, self.max_depth)[1] for d in source_disps],
                 dim=0,
             )
             gc = geometric_consistency(warp.projected_depth, sample_with_grid(src_depth, warp.grid))

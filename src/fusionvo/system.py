@@ -22,7 +22,7 @@ import torch
 from torch import nn
 
 from fusionvo import plots
-from fusionvo.geometry import invert_transform, pose_vec_to_mat
+from fusionvo.geometry import disp_to_depth, invert_transform, pose_vec_to_mat
 from fusionvo.losses import LossOutput, SelfSupervisedLoss
 from fusionvo.metrics import DepthMetric, OdometryMetric
 from fusionvo.trajectory import invert_affine, save_kitti_poses
@@ -34,12 +34,6 @@ OptimizerFactory = Callable[[Iterable[nn.Parameter]], torch.optim.Optimizer]
 SchedulerFactory = Callable[[torch.optim.Optimizer], Any]
 
 ODOMETRY_KEYS = ("t_rel", "r_rel", "ate_rmse", "rpe_trans", "rpe_rot")
-
-
-def disp_to_depth(disp: torch.Tensor, min_depth: float, max_depth: float) -> torch.Tensor:
-    """Sigmoid disparity ``(B, 1, H, W)`` → depth in the net's units (Monodepth2's scaling)."""
-    min_disp, max_disp = 1.0 / max_depth, 1.0 / min_depth
-    return 1.0 / (min_disp + (max_disp - min_disp) * disp)
 
 
 class FusionVOSystem(pl.LightningModule):
@@ -273,7 +267,7 @@ class FusionVOSystem(pl.LightningModule):
         if odometry is not None:
             odometry.update(batch["seq_id"], batch["index"], invert_transform(T))
         if depth is not None and batch.get("depth_gt") is not None:
-            pred = disp_to_depth(disp[:, 0].float(), self.hparams.min_depth, self.hparams.max_depth)
+            pred = disp_to_depth(disp[:, 0].float(), self.hparams.min_depth, self.hparams.max_depth)[1]
             depth.update(pred, batch["depth_gt"])
         return disp
 

@@ -1,6 +1,7 @@
 """Networks: the ResNet-18 trunk, the Monodepth2 depth net and the six pose nets."""
 
-from fusionvo.models.depth import DepthNet, DepthOutput, disp_to_depth
+from fusionvo.geometry import disp_to_depth
+from fusionvo.models.depth import DepthNet, DepthOutput
 from fusionvo.models.pose import (
     POSE_NETS,
     DepthPose,

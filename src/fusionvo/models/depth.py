@@ -26,17 +26,6 @@ class DepthOutput:
     disp: list[torch.Tensor]
 
 
-def disp_to_depth(
-    disp: torch.Tensor, min_depth: float = 0.1, max_depth: float = 100.0
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Sigmoid disparity in ``[0, 1]`` → ``(scaled_disp, depth)``, depth in ``[min_depth, max_depth]``."""
-    if not 0 < min_depth < max_depth:
-        raise ValueError(f"need 0 < min_depth < max_depth, got min_depth={min_depth}, max_depth={max_depth}")
-    min_disp, max_disp = 1.0 / max_depth, 1.0 / min_depth
-    scaled_disp = min_disp + (max_disp - min_disp) * disp
-    return scaled_disp, 1.0 / scaled_disp
-
-
 class ConvELU(nn.Module):
     """3×3 reflection-padded conv + ELU: ``(B, C_in, H, W) -> (B, C_out, H, W)``."""
 
