@@ -180,6 +180,41 @@ def test_temporal_order_swaps_the_pair_and_inverts_the_prediction():
         torch.testing.assert_close(plain(rgb_t, rgb_s, d_t, d_s, source_is_previous=True), forward)
 
 
+@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("mode", ["train", "eval"])
+def test_antisymmetric_pose_negates_when_the_frames_swap(name, mode):
+    net = build_pose_net(name, height=H, width=W, antisymmetric=True)
+    plain = build_pose_net(name, height=H, width=W)
+    plain.load_state_dict(net.state_dict())
+    net.train(mode == "train")
+    plain.train(mode == "train")
+    rgb_t, rgb_s, d_t, d_s = _frames()
+    with torch.no_grad():
+        ab, ba = net(rgb_t, rgb_s, d_t, d_s), net(rgb_s, rgb_t, d_s, d_t)
+        torch.testing.assert_close(ba, -ab, atol=1e-8, rtol=1e-4)
+        assert ab.abs().max() > 1e-6  # a real, non-zero prediction
+        if mode == "eval":  # the antisymmetric part of the plain net's two orders
+            expected = (plain(rgb_t, rgb_s, d_t, d_s) - plain(rgb_s, rgb_t, d_s, d_t)) / 2
+            torch.testing.assert_close(ab, expected, atol=1e-8, rtol=1e-4)
+        same = net(rgb_t, rgb_t, d_t, d_t)  # identical frames: no motion, exactly
+    assert same.abs().max() < 1e-9
+
+
+def test_antisymmetric_pose_cannot_output_a_constant():
+    """The degenerate solution (one constant rotation for every pair) is out of reach: a regressor
+    whose output ignores the input gives zero."""
+    net = build_pose_net("mlf", height=H, width=W, antisymmetric=True).eval()
+    with torch.no_grad():
+        for layer in (net.regressor.fc3,):
+            layer.weight.zero_()
+            layer.bias.fill_(1.0)
+        plain_out = build_pose_net("mlf", height=H, width=W).eval()
+        plain_out.load_state_dict(net.state_dict())
+        frames = _frames()
+        assert torch.allclose(plain_out(*frames), torch.full((2, 6), 0.01))
+        assert net(*frames).abs().max() == 0
+
+
 # ------------------------------------------------------------------------------ channel exchange
 def test_channel_exchange_swaps_exactly_the_channels_below_threshold():
     bn = StreamBatchNorm2d(8, 2)

@@ -25,8 +25,10 @@ LOSS_TERMS = ("train/loss", "train/photometric", "train/geometric", "train/smoot
 
 
 def read_csv_metrics(run_dir: Path) -> list[dict[str, str]]:
-    with open(run_dir / "csv" / "metrics.csv") as f:
-        return list(csv.DictReader(f))
+    text = (run_dir / "csv" / "metrics.csv").read_text()
+    if not text.endswith("\n"):  # a run SIGKILLed while the logger rewrote the file: drop the cut row
+        text = text[: text.rfind("\n") + 1]
+    return list(csv.DictReader(text.splitlines()))
 
 
 def losses_by_step(run_dir: Path) -> dict[int, float]:
@@ -141,6 +143,24 @@ def test_nonfinite_loss_skips_the_step_and_training_goes_on(tiny_dataset: Path, 
     assert skipped == [1.0, 1.0]
     losses = [r["train/loss"] for r in read_csv_metrics(tmp_path) if r.get("train/loss")]
     assert len(losses) == 1 and math.isfinite(float(losses[0]))  # only the finite step is logged
+
+
+def test_pose_lr_scale_gives_the_pose_net_its_own_scheduled_learning_rate(tiny_dataset: Path, tmp_path: Path) -> None:
+    overrides = [*tiny_train_overrides(tiny_dataset), "fusion=mlf", "model.pose_lr_scale=10",
+                 "model.scheduler_interval=step", "model.scheduler.milestones=[1]"]
+    system = build_system(compose_train(overrides, run_dir=tmp_path), run_dir=tmp_path)
+    config = system.configure_optimizers()
+    optimizer, scheduler = config["optimizer"], config["lr_scheduler"]["scheduler"]
+    depth_group, pose_group = optimizer.param_groups
+    assert {id(p) for p in pose_group["params"]} == {id(p) for p in system.pose_net.parameters()}
+    grouped = [id(p) for g in optimizer.param_groups for p in g["params"]]
+    assert sorted(grouped) == sorted(id(p) for p in system.parameters())  # each parameter exactly once
+    assert (depth_group["lr"], pose_group["lr"]) == pytest.approx((1e-4, 1e-3))
+    optimizer.step()
+    scheduler.step()  # the milestone halves both
+    assert (depth_group["lr"], pose_group["lr"]) == pytest.approx((5e-5, 5e-4))
+    with pytest.raises(ValueError, match="pose_lr_scale"):
+        build_system(compose_train([*overrides[:-3], "model.pose_lr_scale=0"], run_dir=tmp_path))
 
 
 def test_a_failing_single_run_exits_non_zero_with_one_clear_line(tmp_path: Path) -> None:

@@ -11,3 +11,4 @@ pose_net:
   depth_channels: 1
   pretrained: null
   normalize_rgb: true
+  antisymmetric: false     # true: (f(a,b) - f(b,a))/2, swapping the frames negates the pose

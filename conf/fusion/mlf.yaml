@@ -13,5 +13,6 @@ pose_net:
   depth_channels: 1
   pretrained: null
   normalize_rgb: true
+  antisymmetric: false     # true: (f(a,b) - f(b,a))/2, swapping the frames negates the pose
   threshold: 0.02          # the paper's CE threshold on |γ|
   exchange: paper          # first half of the channels exchangeable for RGB, second half for depth

@@ -12,3 +12,4 @@ pose_net:
   depth_channels: 1
   pretrained: null         # local torchvision resnet18 .pth, never downloaded
   normalize_rgb: true      # (x - 0.45) / 0.225; the authors feed [0, 1]
+  antisymmetric: false     # true: (f(a,b) - f(b,a))/2, swapping the frames negates the pose

@@ -26,6 +26,8 @@ scheduler_interval: epoch
 # Feed the pose net detached disparities (no pose-loss gradient into the depth net through its
 # input). The paper does not detach.
 detach_pose_disp: false
+# The pose net's learning rate = optimizer.lr × this (1: one learning rate for both nets, the paper).
+pose_lr_scale: 1.0
 min_depth: 0.1
 max_depth: 100.0
 # Images (input, disparity, warped source, auto-mask) every N training steps, and at most this

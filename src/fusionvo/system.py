@@ -47,6 +47,8 @@ class FusionVOSystem(pl.LightningModule):
         scheduler: ``Optimizer -> LRScheduler`` or None.
         scheduler_interval: ``epoch`` or ``step`` (what the scheduler's milestones count).
         detach_pose_disp: feed the pose net detached disparities (the paper does not).
+        pose_lr_scale: the pose net's learning rate is the optimiser's times this (its own param group;
+            the scheduler scales both groups alike). 1 = one learning rate, as the paper.
         fusion: the pose net's registry name (``mlf`` also logs channel-exchange fractions).
         checkpoint_meta: ``fusionvo.checkpoint`` meta stored as ``checkpoint["fusionvo"]`` so the
             nets can be rebuilt without Hydra (``fusionvo.checkpoint.load_model_checkpoint``).
@@ -67,6 +69,7 @@ class FusionVOSystem(pl.LightningModule):
         scheduler: SchedulerFactory | None = None,
         scheduler_interval: str = "epoch",
         detach_pose_disp: bool = False,
+        pose_lr_scale: float = 1.0,
         fusion: str = "mlf",
         checkpoint_meta: dict[str, Any] | None = None,
         run_dir: str | Path | None = None,
@@ -80,6 +83,8 @@ class FusionVOSystem(pl.LightningModule):
         super().__init__()
         if scheduler_interval not in ("epoch", "step"):
             raise ValueError(f"model.scheduler_interval must be 'epoch' or 'step', got {scheduler_interval!r}")
+        if not pose_lr_scale > 0:
+            raise ValueError(f"model.pose_lr_scale must be > 0, got {pose_lr_scale!r}")
         self.save_hyperparameters(ignore=["depth_net", "pose_net", "loss", "optimizer", "scheduler", "run_dir"])
         self.depth_net = depth_net
         self.pose_net = pose_net
@@ -210,7 +215,14 @@ class FusionVOSystem(pl.LightningModule):
         return {"loss": zero, "skipped": True}
 
     def configure_optimizers(self) -> Any:
-        optimizer = self.optimizer_factory(self.parameters())
+        pose_params = list(self.pose_net.parameters())
+        pose_ids = {id(p) for p in pose_params}
+        other_params = [p for p in self.parameters() if id(p) not in pose_ids]
+        if self.hparams.pose_lr_scale == 1.0:
+            optimizer = self.optimizer_factory(self.parameters())
+        else:  # the factory's lr for the depth net; the pose net's group gets its own, scaled
+            optimizer = self.optimizer_factory([{"params": other_params}, {"params": pose_params}])
+            optimizer.param_groups[1]["lr"] *= self.hparams.pose_lr_scale
         if self.scheduler_factory is None:
             return optimizer
         scheduler = self.scheduler_factory(optimizer)

@@ -199,6 +199,7 @@ def build_system(cfg: DictConfig, run_dir: str | Path | None = None):
         scheduler=instantiate(model.scheduler) if model.get("scheduler") is not None else None,
         scheduler_interval=model.get("scheduler_interval", "epoch"),
         detach_pose_disp=bool(model.get("detach_pose_disp", False)),
+        pose_lr_scale=float(model.get("pose_lr_scale", 1.0)),
         fusion=str(cfg.fusion.name),
         checkpoint_meta=checkpoint_meta(cfg),
         run_dir=run_dir,

@@ -59,6 +59,11 @@ class PoseNet(nn.Module):
         temporal_order: the net was trained on time-ordered pairs ``[I_prev, I_cur]`` with output
             ``T_prev→cur`` (Monodepth2 / the authors' release); then a call with ``source_is_previous=True``
             stacks ``[source, target]`` and inverts the result, so the output is still ``T_target→source``.
+        antisymmetric: return ``(f(a, b) − f(b, a)) / 2`` of the regressor ``f`` (both orders in one
+            batched call), so swapping the frames negates the pose vector (≈ the inverse motion). A net
+            that ignores its input can then only output zero: this removes the degenerate early-training
+            solution where one constant rotation, with the per-pixel minimum over the sources t−1 and
+            t+1, explains half of the forward-motion flow (see experiments/results/make_train_cpu.md).
     """
 
     name: ClassVar[str] = ""
@@ -75,6 +80,7 @@ class PoseNet(nn.Module):
         pretrained: str | Path | None = None,
         normalize_rgb: bool = True,
         temporal_order: bool = False,
+        antisymmetric: bool = False,
     ) -> None:
         super().__init__()
         for label, size in (("height", height), ("width", width)):
@@ -92,6 +98,7 @@ class PoseNet(nn.Module):
         self.depth_channels = depth_channels
         self.normalize_rgb = normalize_rgb
         self.temporal_order = temporal_order
+        self.antisymmetric = bool(antisymmetric)
         self.feature_size = FEATURE_CHANNELS[-1] * (height // 32) * (width // 32)
 
     # ----------------------------------------------------------------------------------- inputs
@@ -157,9 +164,15 @@ class PoseNet(nn.Module):
         if swap is not None:
             rgb_target, rgb_source = _swap_where(swap, rgb_target, rgb_source)
             disp_target, disp_source = _swap_where(swap, disp_target, disp_source)
+        if self.antisymmetric:  # [a, b] and [b, a] stacked on the batch: one regressor call
+            rgb_target, rgb_source = _both_orders(rgb_target, rgb_source)
+            disp_target, disp_source = _both_orders(disp_target, disp_source)
         rgb = self.rgb_pair(rgb_target, rgb_source) if self.uses_rgb else None
         depth = self._depth_input(disp_target, disp_source) if self.uses_depth else None
         pose = self.regress(rgb, depth).float() * self.output_scale
+        if self.antisymmetric:
+            forward_order, reverse_order = pose.chunk(2)
+            pose = (forward_order - reverse_order) / 2
         if swap is not None:
             inverse = mat_to_pose_vec(invert_transform(pose_vec_to_mat(pose, self.rotation)), self.rotation)
             pose = torch.where(swap[:, None], inverse, pose)
@@ -206,6 +219,15 @@ def _swap_where(
         return first, second
     mask = swap[:, None, None, None]
     return torch.where(mask, second, first), torch.where(mask, first, second)
+
+
+def _both_orders(
+    first: torch.Tensor | None, second: torch.Tensor | None
+) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+    """``(B, C, H, W)`` ×2 → ``[first; second]`` and ``[second; first]`` ``(2B, C, H, W)``."""
+    if first is None or second is None:
+        return first, second
+    return torch.cat([first, second]), torch.cat([second, first])
 
 
 def _mix(alpha: torch.Tensor, first: torch.Tensor, second: torch.Tensor) -> torch.Tensor:
