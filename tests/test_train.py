@@ -18,6 +18,7 @@ import pytest
 import torch
 
 from conftest import TINY_SIZE, compose_train, run_train_cli, tiny_train_overrides
+from fusionvo.geometry import invert_transform, pose_vec_to_mat
 from fusionvo.train import build_system, build_trainer, train
 
 FUSIONS = ("rgb", "depth", "early", "late", "middle", "mlf")
@@ -50,7 +51,6 @@ def state_dict_of(ckpt: Path) -> dict[str, torch.Tensor]:
 def test_each_fusion_trains_validates_tests_and_writes_the_run_dir(fusion: str, tiny_dataset: Path,
                                                                    tmp_path: Path) -> None:
     from fusionvo.checkpoint import load_model_checkpoint
-    from fusionvo.geometry import invert_transform, pose_vec_to_mat
     from fusionvo.trajectory import load_kitti_poses
 
     run_dir = tmp_path / fusion
@@ -161,6 +161,25 @@ def test_pose_lr_scale_gives_the_pose_net_its_own_scheduled_learning_rate(tiny_d
     assert (depth_group["lr"], pose_group["lr"]) == pytest.approx((5e-5, 5e-4))
     with pytest.raises(ValueError, match="pose_lr_scale"):
         build_system(compose_train([*overrides[:-3], "model.pose_lr_scale=0"], run_dir=tmp_path))
+
+
+def test_training_poses_tell_a_temporal_order_net_which_source_is_previous(tiny_dataset: Path, tmp_path: Path) -> None:
+    """A converted release net sees time-ordered pairs: the t−1 source must be fed as [t−1, t] and inverted."""
+    overrides = [*tiny_train_overrides(tiny_dataset), "fusion=early", "+fusion.pose_net.temporal_order=true"]
+    system = build_system(compose_train(overrides, run_dir=tmp_path), run_dir=tmp_path).eval()
+    h, w = TINY_SIZE
+    g = torch.Generator().manual_seed(0)
+    rgb = [torch.rand(2, 3, h, w, generator=g) for _ in range(3)]
+    disp = [torch.rand(2, 1, h, w, generator=g) for _ in range(3)]
+    with torch.no_grad():
+        prev, nxt = system.predict_poses(rgb[1], [rgb[0], rgb[2]], disp[1], [disp[0], disp[2]], source_is_previous=[True, False])
+        raw_prev = system.pose_net(rgb[0], rgb[1], disp[0], disp[1])  # the net's own order [t−1, t]: T_t−1→t
+        raw_next = system.pose_net(rgb[1], rgb[2], disp[1], disp[2])
+    from fusionvo.geometry import invert_transform, pose_vec_to_mat
+    torch.testing.assert_close(prev, invert_transform(pose_vec_to_mat(raw_prev)), atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(nxt, pose_vec_to_mat(raw_next), atol=1e-6, rtol=1e-5)
+    with pytest.raises(ValueError, match="one flag per source"):
+        system.predict_poses(rgb[1], [rgb[0], rgb[2]], disp[1], [disp[0], disp[2]], source_is_previous=[True])
 
 
 def test_a_failing_single_run_exits_non_zero_with_one_clear_line(tmp_path: Path) -> None:

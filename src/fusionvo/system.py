@@ -128,22 +128,31 @@ class FusionVOSystem(pl.LightningModule):
         rgb_sources: Sequence[torch.Tensor],
         disp_target: torch.Tensor,
         disp_sources: Sequence[torch.Tensor],
+        source_is_previous: Sequence[bool] | None = None,
     ) -> list[torch.Tensor]:
         """``T_target→source`` for every source in ONE pose-net call (sources stacked on the batch).
 
         Args:
             rgb_target: ``(B, 3, H, W)``; rgb_sources: S × ``(B, 3, H, W)``.
             disp_target: ``(B, 1, H, W)``; disp_sources: S × ``(B, 1, H, W)``.
+            source_is_previous: per source, whether it precedes the target in time (what a
+                ``temporal_order`` net, e.g. a converted release, needs to order its pair); None: none does.
 
         Returns:
             S × ``(B, 4, 4)`` float32 transforms.
         """
         num_sources = len(rgb_sources)
+        previous = [False] * num_sources if source_is_previous is None else list(source_is_previous)
+        if len(previous) != num_sources:
+            raise ValueError(f"source_is_previous needs one flag per source ({num_sources}), got {len(previous)}")
+        batch = rgb_target.shape[0]
+        flags = torch.tensor(previous, device=rgb_target.device).repeat_interleave(batch)
         vec = self.pose_net(
             rgb_target.repeat(num_sources, 1, 1, 1),
             torch.cat(list(rgb_sources)),
             disp_target.repeat(num_sources, 1, 1, 1),
             torch.cat(list(disp_sources)),
+            source_is_previous=flags,
         )
         transforms = pose_vec_to_mat(vec.float(), self.rotation)
         return list(transforms.chunk(num_sources))
@@ -162,7 +171,8 @@ class FusionVOSystem(pl.LightningModule):
         disps = self.predict_disparities(frames_aug)
         pose_disp = disps[0].detach() if self.hparams.detach_pose_disp else disps[0]
         poses = self.predict_poses(
-            frames_aug[:, 1], [frames_aug[:, 0], frames_aug[:, 2]], pose_disp[:, 1], [pose_disp[:, 0], pose_disp[:, 2]]
+            frames_aug[:, 1], [frames_aug[:, 0], frames_aug[:, 2]], pose_disp[:, 1], [pose_disp[:, 0], pose_disp[:, 2]],
+            source_is_previous=[True, False],
         )
         pyramid = batch.get("pyramid")
         out: LossOutput = self.loss(
