@@ -1,6 +1,7 @@
 """CPU inference speed of the six pose nets and the depth net at 192×640, batch 1, fp32 and bf16.
 
     .venv/bin/python benchmarks/pose_inference.py [--iters 20] [--warmup 3] [--no-tune-allocator]
+    .venv/bin/python benchmarks/pose_inference.py --only trained --checkpoint RUN/checkpoints/best.ckpt
 
 Prints the median ms per pair (torch.inference_mode), the bf16/fp32 relative difference of the output,
 one mlf training step (batch 4, forward + backward), the parameter counts, and the ratios against the
@@ -11,6 +12,8 @@ Numerics: the nets are conditioned like trained ones before timing: residual bra
 batch-norm statistics calibrated on a few frames, and for mlf 20 % of every exchangeable half set below
 the exchange threshold, so the channel-exchange path really runs. At random init a ResNet is chaotic
 (rounding only the input to bf16 moves its fp32 output by 2-4 %); the undamped figure is printed too.
+``--checkpoint`` adds the figure that matters in use: a TRAINED pose net (and its depth net) on real
+frame pairs of a KITTI-format root, bf16 against fp32, at the checkpoint's own resolution.
 """
 
 from __future__ import annotations
@@ -183,7 +186,39 @@ def undamped_mlf_rel() -> float:
         return relative(run(net), reference)
 
 
-CHILDREN = (*POSE_NETS, "depth_net", "training", "mlf_raw")
+def trained_rel(checkpoint: str, root: str, sequence: str, pairs: int = 32) -> dict:
+    """bf16 vs fp32 poses of a trained checkpoint on ``pairs`` consecutive frame pairs of ``sequence``."""
+    from fusionvo.checkpoint import load_model_checkpoint
+    from fusionvo.data.kitti import FrameReader, load_sequence
+
+    depth_net, pose_net, meta = load_model_checkpoint(checkpoint)
+    size = (pose_net.height, pose_net.width)
+    reader = FrameReader(load_sequence(Path(root), sequence), size)
+    step = max(1, (len(reader) - 1) // pairs)
+    index = list(range(0, len(reader) - 1, step))[:pairs]
+    image = lambda t: torch.from_numpy(reader.image(t)).permute(2, 0, 1).float() / 255  # noqa: E731
+    first = torch.stack([image(t) for t in index]).contiguous(memory_format=torch.channels_last)
+    second = torch.stack([image(t + 1) for t in index]).contiguous(memory_format=torch.channels_last)
+
+    def poses() -> torch.Tensor:
+        disp = [depth_net(x).disp[0] for x in (first, second)]
+        return torch.cat([pose_net(first[i : i + 1], second[i : i + 1], disp[0][i : i + 1], disp[1][i : i + 1])
+                          for i in range(len(index))])  # fmt: skip
+
+    with torch.inference_mode():
+        for net in (depth_net, pose_net):
+            set_precision(net, "fp32")
+        reference = poses()
+        for net in (depth_net, pose_net):
+            set_precision(net, "bf16")
+        bf16 = poses()
+    per_pair = ((bf16 - reference).norm(dim=1) / reference.norm(dim=1)).tolist()
+    return {"rel": relative(bf16, reference), "median_pair": statistics.median(per_pair), "pairs": len(index),
+            "size": f"{size[0]}x{size[1]}", "fusion": meta["pose_net"].get("name", "?"), "sequence": sequence}
+
+
+CHILDREN = (*POSE_NETS, "depth_net", "training", "mlf_raw", "trained")
+CHECKPOINT: dict[str, str] = {}  # --checkpoint / --data-root / --sequence
 
 
 def measure(child: str, iters: int, warmup: int) -> dict:
@@ -203,6 +238,8 @@ def measure(child: str, iters: int, warmup: int) -> dict:
         return {"fp32": fp32, "bf16": bf16, "others": OTHERS[-2:]}
     if child == "mlf_raw":
         return {"rel": undamped_mlf_rel()}
+    if child == "trained":
+        return trained_rel(CHECKPOINT["path"], CHECKPOINT["root"], CHECKPOINT["sequence"])
     raise ValueError(f"unknown child {child!r}; valid: {', '.join(CHILDREN)}")
 
 
@@ -231,11 +268,19 @@ def main() -> None:
         "--only", default=",".join(CHILDREN),
         help=f"comma-separated subset of {','.join(CHILDREN)} (default: all)",
     )  # fmt: skip
+    parser.add_argument("--checkpoint", help="a trained fusionvo checkpoint: adds its bf16-vs-fp32 pose difference")
+    parser.add_argument("--data-root", default="data/synthetic_96x320", help="KITTI-format root for --checkpoint")
+    parser.add_argument("--sequence", default="08", help="sequence of --data-root for --checkpoint")
     parser.add_argument("--child", choices=CHILDREN, help=argparse.SUPPRESS)
     args = parser.parse_args()
     passthrough = ["--iters", str(args.iters), "--warmup", str(args.warmup), "--size", args.size]
+    if args.checkpoint:
+        if not Path(args.checkpoint).is_file():
+            raise SystemExit(f"--checkpoint: no such file {args.checkpoint}")
+        passthrough += ["--checkpoint", args.checkpoint, "--data-root", args.data_root, "--sequence", args.sequence]
+        CHECKPOINT.update(path=args.checkpoint, root=args.data_root, sequence=args.sequence)
     passthrough += ["--wait-idle", str(args.wait_idle)] + (["--no-tune-allocator"] * args.no_tune_allocator)
-    selected = [c for c in args.only.split(",") if c]
+    selected = [c for c in args.only.split(",") if c and (c != "trained" or args.checkpoint)]
     for child in selected:
         if child not in CHILDREN:
             raise SystemExit(f"--only: unknown part {child!r}; valid: {', '.join(CHILDREN)}")
@@ -257,14 +302,14 @@ def main() -> None:
         with console.status(f"measuring {child}"):
             results[child] = run_child(child, passthrough)
     rows = [results[name] for name in (*POSE_NETS, "depth_net") if name in results]
-    report(rows, results.get("training"), results.get("mlf_raw"))
+    report(rows, results.get("training"), results.get("mlf_raw"), results.get("trained"))
     console.print(
         f"1-min load average before/after: {load_before:.1f} / {os.getloadavg()[0]:.1f} on "
         f"{os.cpu_count()} CPUs (other processes inflate the figures)"
     )
 
 
-def report(rows: list[dict], train: dict | None, raw: dict | None) -> None:
+def report(rows: list[dict], train: dict | None, raw: dict | None, trained: dict | None = None) -> None:
     """Print the tables: per-net timings, training step, and the targets that the rows cover."""
 
     table = Table(title=f"inference, {HEIGHT}x{WIDTH}, batch 1 (ms per pair / per image)")
@@ -290,6 +335,12 @@ def report(rows: list[dict], train: dict | None, raw: dict | None) -> None:
             f"mlf bf16 vs fp32 at random init (no damping): {100 * raw['rel']:.2f} % (chaotic, see doc)"
         )
 
+    if trained is not None:
+        console.print(
+            f"trained {trained['fusion']} ({trained['size']}, {trained['pairs']} pairs of sequence "
+            f"{trained['sequence']}), bf16 vs fp32 poses: {100 * trained['rel']:.2f} % overall, "
+            f"median per pair {100 * trained['median_pair']:.2f} % (target {100 * TARGET_MLF_BF16_REL:.0f} %)"
+        )
     by_name = {row["name"]: row for row in rows}
     targets = Table(title="targets (ratio = measured / target; ≤ 1 meets it)")
     for column in ("figure", "measured", "target", "ratio", "met"):

@@ -1,7 +1,8 @@
 # @package _global_
 # The tiny-but-real CPU run on the embedded synthetic set (what `make train` runs): 64x192,
-# bf16 autocast, a step budget instead of epochs, the lr drop and validation counted in steps.
+# bf16 autocast, a time budget instead of epochs, the lr drop and validation counted in steps.
 #   python -m fusionvo.train experiment=synthetic_quick [fusion=rgb]
+# Measured figures and the runs behind these choices: experiments/results/make_train_cpu.md.
 defaults:
   - override /data: synthetic
   - override /trainer: cpu
@@ -13,22 +14,33 @@ data:
   width: 192
   batch_size: 6
   cache_images: true
+  # the frames are cached in memory: on 2 cores, loader worker processes only take CPU from the nets
+  num_workers: 0
+
+fusion:
+  pose_net:
+    # (f(a,b) - f(b,a))/2: from scratch, a plain pose net falls into one constant rotation that, with
+    # the per-pixel minimum over t-1 and t+1, explains half the forward flow; this rules it out.
+    antisymmetric: true
 
 trainer:
   max_epochs: -1
-  max_steps: 2000
-  max_time: "00:00:15:00"     # DD:HH:MM:SS; whichever of max_steps / max_time comes first
+  max_steps: 5000
+  max_time: "00:00:13:00"     # DD:HH:MM:SS; whichever of max_steps / max_time comes first
   check_val_every_n_epoch: null
-  val_check_interval: 250     # optimiser steps between validations (across epochs)
+  val_check_interval: 150     # optimiser steps between validations (across epochs)
   log_every_n_steps: 10
 
 model:
+  optimizer:
+    lr: 2.0e-4
+    fused: true               # one fused Adam kernel over all parameters (CPU and CUDA)
   scheduler:
-    milestones: [1500]        # steps: 1e-4 -> 5e-5 for the last quarter
+    milestones: [450]         # steps: 2e-4 -> 1e-4 for the last third of the ~700 steps in 13 min
     gamma: 0.5
   scheduler_interval: step
-  log_images_every_n_steps: 250
+  log_images_every_n_steps: 150
 
 callbacks:
   last_checkpoint:
-    every_n_train_steps: 100
+    every_n_train_steps: 150
