@@ -182,6 +182,45 @@ def test_training_poses_tell_a_temporal_order_net_which_source_is_previous(tiny_
         system.predict_poses(rgb[1], [rgb[0], rgb[2]], disp[1], [disp[0], disp[2]], source_is_previous=[True])
 
 
+def test_training_lowers_the_loss_on_held_out_frames(tiny_dataset: Path, tmp_path: Path) -> None:
+    """A trained model beats the untrained one on snippets of the validation sequence it never saw."""
+    from hydra.utils import instantiate
+    from torch.utils.data import default_collate
+
+    from fusionvo.data.datamodule import finish_train_batch
+    from fusionvo.data.kitti import SnippetDataset
+
+    overrides = [*tiny_train_overrides(tiny_dataset, batch_size=4, max_steps=40), "fusion=mlf",
+                 "fusion.pose_net.antisymmetric=true", "model.pose_lr_scale=3", "model.optimizer.lr=2e-4",
+                 "trainer.limit_val_batches=0", "test=false", "callbacks.last_checkpoint=null",
+                 "callbacks.model_checkpoint=null", "model.log_images_every_n_steps=0"]
+    cfg = compose_train(overrides, run_dir=tmp_path)
+    system, datamodule = build_system(cfg, run_dir=tmp_path), instantiate(cfg.data)
+    datamodule.prepare_data()
+    datamodule.setup("fit")
+    held_out = SnippetDataset(datamodule._load_split("val"))  # no flips, no jitter
+    batch = finish_train_batch(default_collate([held_out[i] for i in range(len(held_out))]))
+
+    def held_out_photometric() -> float:
+        system.train()  # batch statistics in both measurements
+        with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+            frames = batch["frames"]
+            disps = system.predict_disparities(frames)
+            poses = system.predict_poses(frames[:, 1], [frames[:, 0], frames[:, 2]], disps[0][:, 1],
+                                         [disps[0][:, 0], disps[0][:, 2]], source_is_previous=[True, False])
+            out = system.loss(target=frames[:, 1], sources=[frames[:, 0], frames[:, 2]],
+                              target_disps=[d[:, 1] for d in disps], source_disps=[[d[:, 0] for d in disps],
+                              [d[:, 2] for d in disps]], poses=poses, K=batch["K"])
+        return float(out.photometric)
+
+    torch.manual_seed(0)
+    before = held_out_photometric()
+    build_trainer(cfg).fit(system, datamodule=datamodule)
+    after = held_out_photometric()
+    print(f"held-out photometric error: untrained {before:.4f}, after 40 steps {after:.4f}")
+    assert after < 0.9 * before, (before, after)  # measured: 0.107 -> 0.092
+
+
 def test_a_failing_single_run_exits_non_zero_with_one_clear_line(tmp_path: Path) -> None:
     empty_root = tmp_path / "kitti"
     empty_root.mkdir()  # exists (passes validate_config) but holds no sequences/

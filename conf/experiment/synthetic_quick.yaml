@@ -33,10 +33,12 @@ trainer:
 
 model:
   optimizer:
-    lr: 2.0e-4
+    lr: 1.0e-4                # the depth net's; 2e-4 and more flattened its disparity in some runs
     fused: true               # one fused Adam kernel over all parameters (CPU and CUDA)
+  # the pose net learns at 3e-4: rotation is what t_rel punishes, and it is learned late
+  pose_lr_scale: 3
   scheduler:
-    milestones: [450]         # steps: 2e-4 -> 1e-4 for the last third of the ~700 steps in 13 min
+    milestones: [450]         # steps: halve both rates for the last ~100 of the ~550 steps in 13 min
     gamma: 0.5
   scheduler_interval: step
   log_images_every_n_steps: 150
