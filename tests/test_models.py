@@ -550,6 +550,26 @@ def test_packed_inference_follows_weight_changes_and_exchanges(exchange):
     assert _relative(plain2, plain) > 0.01
 
 
+def test_packed_cache_cleared_after_a_fused_optimiser_step():
+    """Fused Adam writes the weights without bumping their version counters: clear_cache (what the
+    Lightning system calls before every validation and test) makes inference see the new weights."""
+    torch.manual_seed(0)
+    net = DepthNet()
+    _calibrate(net, lambda n, step: n(_frames(seed=20 + step)[0]))
+    set_precision(net, "fp32")
+    image = _frames(seed=5)[0].contiguous(memory_format=torch.channels_last)
+    with torch.no_grad():
+        before = net(image).disp[0]
+    optimizer = torch.optim.Adam(net.parameters(), lr=1e-2, fused=True)
+    for p in net.parameters():
+        p.grad = torch.randn_like(p)
+    optimizer.step()
+    assert packed.clear_cache(net) > 0
+    plain, fast = _plain_and_packed(net, lambda n: n(image).disp[0])
+    torch.testing.assert_close(fast, plain, rtol=1e-4, atol=1e-6)
+    assert _relative(plain, before) > 0.01
+
+
 def test_packed_two_stream_trunk_returns_every_feature_like_the_plain_path():
     torch.manual_seed(0)
     trunk = ResNetTrunk((3, 3), num_streams=2, exchange=ExchangeSpec(0.02, "paper"))

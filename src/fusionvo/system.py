@@ -25,6 +25,7 @@ from fusionvo import plots
 from fusionvo.geometry import disp_to_depth, invert_transform, pose_vec_to_mat
 from fusionvo.losses import LossOutput, SelfSupervisedLoss
 from fusionvo.metrics import DepthMetric, OdometryMetric
+from fusionvo.models import packed
 from fusionvo.trajectory import invert_affine, save_kitti_poses
 from fusionvo.utils.media import colorize_disparity, log_images, to_uint8_image
 
@@ -253,6 +254,14 @@ class FusionVOSystem(pl.LightningModule):
         if stage == "test":
             self.test_odometry = self._odometry_metric(datamodule, "test")
             self.test_depth = DepthMetric(max_depth=80.0).to(self.device)
+
+    def on_validation_start(self) -> None:
+        # The packed CPU inference path caches weights per version counter; a fused optimiser
+        # updates parameters without bumping it, so drop the cache before every evaluation.
+        packed.clear_cache(self)
+
+    def on_test_start(self) -> None:
+        packed.clear_cache(self)
 
     def _odometry_metric(self, datamodule: Any, split: str) -> OdometryMetric:
         sequences = list(datamodule.sequences(split))

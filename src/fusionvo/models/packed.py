@@ -77,6 +77,21 @@ class _Packed:
 _CACHE: weakref.WeakKeyDictionary[nn.Conv2d, dict[tuple, _Packed]] = weakref.WeakKeyDictionary()
 
 
+def clear_cache(module: nn.Module) -> int:
+    """Drop the packed weights of every conv in ``module``; returns how many convs had some.
+
+    The cache notices in-place weight updates through the tensors' version counters, but some
+    updates do not bump them (``torch.optim.Adam(fused=True)`` writes the parameters in one fused
+    kernel). Callers that train and then evaluate (the Lightning system, at every validation and
+    test) clear the cache first, so inference never runs on stale weights.
+    """
+    cleared = 0
+    for m in module.modules():
+        if isinstance(m, nn.Conv2d) and _CACHE.pop(m, None):
+            cleared += 1
+    return cleared
+
+
 def _sources(conv: nn.Conv2d, bns: Sequence[nn.BatchNorm2d]) -> list[torch.Tensor]:
     tensors = [conv.weight] + ([conv.bias] if conv.bias is not None else [])
     for bn in bns:
