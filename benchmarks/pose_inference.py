@@ -200,10 +200,8 @@ def trained_rel(checkpoint: str, root: str, sequence: str, pairs: int = 32) -> d
     first = torch.stack([image(t) for t in index]).contiguous(memory_format=torch.channels_last)
     second = torch.stack([image(t + 1) for t in index]).contiguous(memory_format=torch.channels_last)
 
-    def poses() -> torch.Tensor:
-        disp = [depth_net(x).disp[0] for x in (first, second)]
-        return torch.cat([pose_net(first[i : i + 1], second[i : i + 1], disp[0][i : i + 1], disp[1][i : i + 1])
-                          for i in range(len(index))])  # fmt: skip
+    def poses() -> torch.Tensor:  # per-sample results do not depend on the batch: one call for all pairs
+        return pose_net(first, second, depth_net(first).disp[0], depth_net(second).disp[0])
 
     with torch.inference_mode():
         for net in (depth_net, pose_net):

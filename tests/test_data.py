@@ -368,7 +368,7 @@ def test_pose_count_must_match_frame_count(handmade: Path) -> None:
     with pytest.raises(ValueError, match=f"{poses}: 4 poses but 5 frames"):
         kitti_dm(handmade).setup("fit")
     poses.write_text("1 0 0\n")
-    with pytest.raises(ValueError, match=f"{poses}:1: 3 numbers, expected 12"):
+    with pytest.raises(ValueError, match=f"{poses}:1: has 3 numbers, expected 12"):
         kitti_dm(handmade).setup("fit")
 
 

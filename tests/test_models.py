@@ -205,9 +205,8 @@ def test_antisymmetric_pose_cannot_output_a_constant():
     whose output ignores the input gives zero."""
     net = build_pose_net("mlf", height=H, width=W, antisymmetric=True).eval()
     with torch.no_grad():
-        for layer in (net.regressor.fc3,):
-            layer.weight.zero_()
-            layer.bias.fill_(1.0)
+        net.regressor.fc3.weight.zero_()
+        net.regressor.fc3.bias.fill_(1.0)
         plain_out = build_pose_net("mlf", height=H, width=W).eval()
         plain_out.load_state_dict(net.state_dict())
         frames = _frames()

@@ -226,13 +226,12 @@ class FusionVOSystem(pl.LightningModule):
         return {"loss": zero, "skipped": True}
 
     def configure_optimizers(self) -> Any:
-        pose_params = list(self.pose_net.parameters())
-        pose_ids = {id(p) for p in pose_params}
-        other_params = [p for p in self.parameters() if id(p) not in pose_ids]
         if self.hparams.pose_lr_scale == 1.0:
             optimizer = self.optimizer_factory(self.parameters())
         else:  # the factory's lr for the depth net; the pose net's group gets its own, scaled
-            optimizer = self.optimizer_factory([{"params": other_params}, {"params": pose_params}])
+            pose_ids = {id(p) for p in self.pose_net.parameters()}
+            other_params = [p for p in self.parameters() if id(p) not in pose_ids]
+            optimizer = self.optimizer_factory([{"params": other_params}, {"params": self.pose_net.parameters()}])
             optimizer.param_groups[1]["lr"] *= self.hparams.pose_lr_scale
         if self.scheduler_factory is None:
             return optimizer

@@ -31,6 +31,7 @@ import torch
 from torch.utils.data import Dataset
 
 from fusionvo.data.augment import AugmentConfig, flip_intrinsics, sample_augmentation
+from fusionvo.trajectory import load_kitti_poses
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 FRAME_NAME = re.compile(r"^(\d+)\.png$")
@@ -89,25 +90,17 @@ def read_calib_p2(path: Path) -> np.ndarray:
 
 
 def read_poses(path: Path) -> np.ndarray:
-    """Camera-to-world poses of a KITTI ``poses/NN.txt`` (12 numbers a line, 3×4 row-major).
+    """Ground-truth camera-to-world poses of a KITTI ``poses/NN.txt``: line k is frame k.
+
+    Parsed by :func:`fusionvo.trajectory.load_kitti_poses` (its errors name the file and line); the
+    indexed 13-number form is for predictions that skip frames, not for a dataset's ground truth.
 
     Returns:
         (N, 4, 4) float64.
     """
-    rows = []
-    for line_no, line in enumerate(path.read_text().splitlines(), start=1):
-        if not line.strip():
-            continue
-        try:
-            numbers = [float(v) for v in line.split()]
-        except ValueError as err:
-            raise ValueError(f"{path}:{line_no}: not a number ({err})") from None
-        if len(numbers) != 12:
-            raise ValueError(f"{path}:{line_no}: {len(numbers)} numbers, expected 12 (3×4 row-major pose)")
-        rows.append(numbers)
-    poses = np.tile(np.eye(4), (len(rows), 1, 1))
-    if rows:
-        poses[:, :3, :] = np.asarray(rows, dtype=np.float64).reshape(-1, 3, 4)
+    poses, frame_ids = load_kitti_poses(path)
+    if frame_ids is not None:
+        raise ValueError(f"{path}: ground-truth poses must be 12 numbers a line (line k = frame k), got 13")
     return poses
 
 
