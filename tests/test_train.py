@@ -163,6 +163,42 @@ def test_pose_lr_scale_gives_the_pose_net_its_own_scheduled_learning_rate(tiny_d
         build_system(compose_train([*overrides[:-3], "model.pose_lr_scale=0"], run_dir=tmp_path))
 
 
+def test_select_on_drives_best_val_and_the_checkpoint_monitor(tiny_dataset: Path, tmp_path: Path) -> None:
+    cfg = compose_train(["experiment=synthetic_quick"], run_dir=tmp_path)
+    assert cfg.model.select_on == "rpe_rot" and cfg.callbacks.model_checkpoint.monitor == "val/rpe_rot_avg"
+    assert compose_train([], run_dir=tmp_path).callbacks.model_checkpoint.monitor == "val/t_rel_avg"
+    with pytest.raises(ValueError, match="select_on must be one of"):
+        build_system(compose_train([*tiny_train_overrides(tiny_dataset), "model.select_on=loss"], run_dir=tmp_path))
+
+    # 4 steps, validation after steps 2 and 4: best_val follows rpe_rot, not t_rel
+    run_dir = tmp_path / "run"
+    overrides = [*tiny_train_overrides(tiny_dataset, max_steps=4), "fusion=rgb", "trainer.val_check_interval=2",
+                 "model.select_on=rpe_rot", "model.log_images_every_n_steps=0", "test=false"]
+    payload = train(compose_train(overrides, run_dir=run_dir))
+    rows = [r for r in read_csv_metrics(run_dir) if r.get("val/rpe_rot_avg")]
+    # (the logger's step of a validation is the global step before it: 1 and 3)
+    by_step = {int(r["step"]) + 1: float(r["val/rpe_rot_avg"]) for r in rows}
+    assert sorted(by_step) == [2, 4]
+    best_step = min(by_step, key=by_step.get)
+    assert payload["best_val"]["step"] == best_step
+    assert payload["best_val"]["average"]["rpe_rot"] == pytest.approx(by_step[best_step], rel=1e-6)
+
+
+def test_channels_last_keeps_the_same_parameters_in_oneDNN_layout(tiny_dataset: Path, tmp_path: Path) -> None:
+    overrides = [*tiny_train_overrides(tiny_dataset), "fusion=mlf"]
+    plain = build_system(compose_train([*overrides, "model.channels_last=false"], run_dir=tmp_path))
+    fast = build_system(compose_train(overrides, run_dir=tmp_path))  # the default: on
+    convs = [p for n, p in fast.named_parameters() if p.dim() == 4]
+    assert convs and all(p.is_contiguous(memory_format=torch.channels_last) for p in convs)
+    assert not all(p.is_contiguous() for p in convs)
+    assert all(p.is_contiguous() for n, p in plain.named_parameters())
+    torch.manual_seed(0)
+    frames = torch.rand(2, 2, 3, *TINY_SIZE)
+    with torch.no_grad():
+        fast.load_state_dict(plain.state_dict())
+        assert torch.allclose(fast.eval()(frames), plain.eval()(frames), atol=1e-5)
+
+
 def test_training_poses_tell_a_temporal_order_net_which_source_is_previous(tiny_dataset: Path, tmp_path: Path) -> None:
     """A converted release net sees time-ordered pairs: the t−1 source must be fed as [t−1, t] and inverted."""
     overrides = [*tiny_train_overrides(tiny_dataset), "fusion=early", "+fusion.pose_net.temporal_order=true"]
@@ -263,7 +299,8 @@ def test_multirun_records_every_job_and_a_failure_does_not_stop_the_others(tiny_
 
 def _resume_overrides(root: Path) -> list[str]:
     # 3 batches per epoch, 6 steps = 2 epochs, last.ckpt every 2 steps (step 2 is mid-epoch 0)
-    return [*tiny_train_overrides(root, max_steps=6), "fusion=rgb", "trainer.limit_train_batches=3",
+    # with the weight EMA on, so that its state must survive the kill as well
+    return [*tiny_train_overrides(root, max_steps=6), "fusion=rgb", "trainer.limit_train_batches=3", "model.ema_decay=0.9",
             "trainer.limit_val_batches=0", "test=false", "model.log_images_every_n_steps=0"]
 
 
@@ -306,6 +343,9 @@ def test_run_killed_mid_epoch_and_resumed_ends_with_the_same_weights(resume_runs
         assert torch.equal(value, resumed["state_dict"][key]), key
     for a, b in zip(unbroken["optimizer_states"][0]["state"].values(), resumed["optimizer_states"][0]["state"].values()):
         assert torch.equal(a["exp_avg"], b["exp_avg"]) and torch.equal(a["exp_avg_sq"], b["exp_avg_sq"])
+    assert unbroken["fusionvo_ema"]["num_updates"] == resumed["fusionvo_ema"]["num_updates"] == 6
+    for key, value in unbroken["fusionvo_ema"]["average"].items():
+        assert torch.equal(value, resumed["fusionvo_ema"]["average"][key]), key
 
 
 def test_fixed_seed_gives_identical_losses(resume_runs: dict[str, Path]) -> None:

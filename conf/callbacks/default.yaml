@@ -1,10 +1,11 @@
 # Checkpoints go to <run_dir>/checkpoints/{best,last}.ckpt.
 model_checkpoint:
-  # the model selected on validation: lowest average t_rel over the validation sequences
+  # the model selected on validation: lowest average of model.select_on (t_rel by default) over the
+  # validation sequences
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
   dirpath: ${paths.output_dir}/checkpoints
   filename: best
-  monitor: val/t_rel_avg
+  monitor: val/${model.select_on}_avg
   mode: min
   save_top_k: 1
   save_last: false

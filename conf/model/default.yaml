@@ -28,6 +28,15 @@ scheduler_interval: epoch
 detach_pose_disp: false
 # The pose net's learning rate = optimizer.lr × this (1: one learning rate for both nets, the paper).
 pose_lr_scale: 1.0
+# Conv weights and activations in channels-last layout (oneDNN's and the tensor cores' native one):
+# the same numbers, a faster step (0.83x the step time at 64x192 bf16-mixed on the 2-core CPU).
+channels_last: true
+# Validate, select and test an exponential moving average of the weights with this decay
+# (fusionvo.ema.WeightEMA); null: the weights as trained (the paper).
+ema_decay: null
+# The validation average that selects best.ckpt (lower is better): t_rel, r_rel, ate_rmse, rpe_trans
+# or rpe_rot; callbacks.model_checkpoint.monitor follows it.
+select_on: t_rel
 min_depth: 0.1
 max_depth: 100.0
 # Images (input, disparity, warped source, auto-mask) every N training steps, and at most this

@@ -4,6 +4,9 @@ A fusionvo checkpoint is a dict (a Lightning checkpoint written by the training 
 dict :func:`save_model_checkpoint` writes) with
 
 * ``state_dict``: keys ``depth_net.*`` and ``pose_net.*`` (other prefixes, e.g. ``loss.``, are ignored);
+* ``fusionvo_ema`` (optional): a full training checkpoint of a run with ``model.ema_decay`` keeps the
+  live weights in ``state_dict`` and the averaged ones, which are the ones evaluated, in
+  ``fusionvo_ema["average"]`` (same keys);
 * ``fusionvo``: ``{"pose_net": {"name": ..., **kwargs}, "depth_net": {...}, "image_size": [H, W],
   "min_depth": 0.1, "max_depth": 100.0, ...}`` (plain Python types only).
 
@@ -23,6 +26,7 @@ import torch.nn as nn
 from fusionvo.models import POSE_NETS, DepthNet, PoseNet, build_pose_net, pose_net_kwargs
 
 META_KEY = "fusionvo"
+EMA_KEY = "fusionvo_ema"  # fusionvo.ema.WeightEMA state of a training checkpoint (the evaluated weights)
 NET_PREFIXES = ("depth_net.", "pose_net.")
 
 
@@ -152,7 +156,8 @@ def load_model_checkpoint(
         raise ValueError(f"{path}: checkpoint['{META_KEY}']['pose_net'] lacks 'name'")
     depth_net = DepthNet(**meta["depth_net"])
     pose_net = build_pose_net(pose_name, **pose_kwargs)
-    state = checkpoint["state_dict"]
+    # a full training checkpoint keeps the live weights in state_dict and the evaluated average apart
+    state = {**checkpoint["state_dict"], **(checkpoint.get(EMA_KEY) or {}).get("average", {})}
     for prefix, net in zip(NET_PREFIXES, (depth_net, pose_net)):
         own = {k[len(prefix) :]: v for k, v in state.items() if k.startswith(prefix)}
         load_state_strict(net, own, f"{path} ({prefix[:-1]})")

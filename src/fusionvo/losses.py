@@ -54,6 +54,16 @@ class LossOutput:
     automask: torch.Tensor
 
 
+def box_mean3x3(x: torch.Tensor) -> torch.Tensor:
+    """Mean over every 3×3 window (no padding): ``(..., H, W)`` → ``(..., H−2, W−2)``.
+
+    Separable sums of shifted views: on CPU, forward and backward together take about half the
+    time of ``F.avg_pool2d``'s kernel at the loss's sizes.
+    """
+    x = x[..., :-2] + x[..., 1:-1] + x[..., 2:]
+    return (x[..., :-2, :] + x[..., 1:-1, :] + x[..., 2:, :]) / 9
+
+
 def ssim(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     """Per-pixel SSIM over 3×3 windows with reflection padding (Monodepth2's variant).
 
@@ -65,9 +75,9 @@ def ssim(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(B, C, H, W)`` SSIM index (1 = identical).
     """
-    # One pad + pool for all five local statistics.
+    # One pad + 3x3 mean for all five local statistics.
     stats = torch.cat([x, y, x * x, y * y, x * y], dim=1)
-    stats = F.avg_pool2d(F.pad(stats, (1, 1, 1, 1), mode="reflect"), kernel_size=3, stride=1)
+    stats = box_mean3x3(F.pad(stats, (1, 1, 1, 1), mode="reflect"))
     mu_x, mu_y, xx, yy, xy = stats.chunk(5, dim=1)
     var_x, var_y, cov = xx - mu_x**2, yy - mu_y**2, xy - mu_x * mu_y
     num = (2 * mu_x * mu_y + _SSIM_C1) * (2 * cov + _SSIM_C2)

@@ -22,6 +22,8 @@ import torch
 from torch import nn
 
 from fusionvo import plots
+from fusionvo.checkpoint import EMA_KEY
+from fusionvo.ema import WeightEMA
 from fusionvo.geometry import disp_to_depth, invert_transform, pose_vec_to_mat
 from fusionvo.losses import LossOutput, SelfSupervisedLoss
 from fusionvo.metrics import DepthMetric, OdometryMetric
@@ -50,6 +52,12 @@ class FusionVOSystem(pl.LightningModule):
         detach_pose_disp: feed the pose net detached disparities (the paper does not).
         pose_lr_scale: the pose net's learning rate is the optimiser's times this (its own param group;
             the scheduler scales both groups alike). 1 = one learning rate, as the paper.
+        ema_decay: validate, select and test an exponential moving average of the nets' weights with
+            this decay (:class:`fusionvo.ema.WeightEMA`); None: the weights as trained.
+        select_on: the validation average (one of ``ODOMETRY_KEYS``, lower is better) that ``best_val``
+            follows; ``callbacks.model_checkpoint.monitor`` follows the same key in the configs.
+        channels_last: keep the nets' conv weights (hence their activations) in channels-last layout,
+            oneDNN's and the tensor cores' native one: the same numbers, a faster step.
         fusion: the pose net's registry name (``mlf`` also logs channel-exchange fractions).
         checkpoint_meta: ``fusionvo.checkpoint`` meta stored as ``checkpoint["fusionvo"]`` so the
             nets can be rebuilt without Hydra (``fusionvo.checkpoint.load_model_checkpoint``).
@@ -71,6 +79,9 @@ class FusionVOSystem(pl.LightningModule):
         scheduler_interval: str = "epoch",
         detach_pose_disp: bool = False,
         pose_lr_scale: float = 1.0,
+        channels_last: bool = False,
+        ema_decay: float | None = None,
+        select_on: str = "t_rel",
         fusion: str = "mlf",
         checkpoint_meta: dict[str, Any] | None = None,
         run_dir: str | Path | None = None,
@@ -84,9 +95,16 @@ class FusionVOSystem(pl.LightningModule):
         super().__init__()
         if scheduler_interval not in ("epoch", "step"):
             raise ValueError(f"model.scheduler_interval must be 'epoch' or 'step', got {scheduler_interval!r}")
+        if ema_decay is not None and not 0.0 < ema_decay < 1.0:
+            raise ValueError(f"model.ema_decay must be in (0, 1) or null, got {ema_decay!r}")
+        if select_on not in ODOMETRY_KEYS:
+            raise ValueError(f"model.select_on must be one of {ODOMETRY_KEYS}, got {select_on!r}")
         if not pose_lr_scale > 0:
             raise ValueError(f"model.pose_lr_scale must be > 0, got {pose_lr_scale!r}")
         self.save_hyperparameters(ignore=["depth_net", "pose_net", "loss", "optimizer", "scheduler", "run_dir"])
+        if channels_last:  # in place: the Parameter objects stay, so optimisers and checkpoints are unaffected
+            depth_net.to(memory_format=torch.channels_last)
+            pose_net.to(memory_format=torch.channels_last)
         self.depth_net = depth_net
         self.pose_net = pose_net
         self.loss = loss
@@ -103,6 +121,8 @@ class FusionVOSystem(pl.LightningModule):
         self.last_step_skipped: bool | None = None  # read by fusionvo.callbacks.NonFiniteLossGuard
         self.test_results: dict[str, dict[str, float]] | None = None
         self.test_depth_results: dict[str, float] | None = None
+        self.ema: WeightEMA | None = None  # built at the first optimiser step (on the final device)
+        self._ema_to_load: dict[str, Any] | None = None  # from a resumed checkpoint
 
     # ------------------------------------------------------------------ nets
 
@@ -207,6 +227,34 @@ class FusionVOSystem(pl.LightningModule):
             self._log_exchange_fractions()
         return total
 
+    def optimizer_step(self, *args: Any, **kwargs: Any) -> None:
+        super().optimizer_step(*args, **kwargs)
+        # here, not in on_train_batch_end: the callbacks' on_train_batch_end (last.ckpt) run first
+        if self.hparams.ema_decay is None:
+            return
+        if self.ema is None:
+            self.ema = WeightEMA(self._nets(), self.hparams.ema_decay)
+            if self._ema_to_load is not None:
+                self.ema.load_state_dict(self._ema_to_load)
+                self._ema_to_load = None
+        if not self.last_step_skipped:
+            self.ema.update()
+
+    def on_fit_end(self) -> None:
+        # the nets in memory end as the average, what was validated and what the test of a run without
+        # checkpoints then sees (with checkpoints the test loads best.ckpt, which holds the average)
+        if self.ema is not None and not self.ema.swapped:
+            self.ema.swap()
+            self.ema = None
+
+    def _nets(self) -> list[tuple[str, nn.Module]]:
+        return [("depth_net", self.depth_net), ("pose_net", self.pose_net)]
+
+    def _fitting(self) -> bool:
+        from lightning.pytorch.trainer.states import TrainerFn
+
+        return self._trainer is not None and self.trainer.state.fn == TrainerFn.FITTING
+
     def _all_ranks_finite(self, total: torch.Tensor) -> bool:
         finite = torch.isfinite(total.detach()).float()
         if self.trainer.world_size > 1:  # every rank must take the same branch (DDP all-reduces grads)
@@ -258,6 +306,13 @@ class FusionVOSystem(pl.LightningModule):
         # The packed CPU inference path caches weights per version counter; a fused optimiser
         # updates parameters without bumping it, so drop the cache before every evaluation.
         packed.clear_cache(self)
+        if self.ema is not None and not self.ema.swapped and self._fitting():
+            self.ema.swap()  # validate (and let ModelCheckpoint save) the average
+
+    def on_validation_end(self) -> None:
+        # runs after the callbacks' on_validation_end, i.e. after ModelCheckpoint saved best.ckpt
+        if self.ema is not None and self.ema.swapped and self._fitting():
+            self.ema.swap()
 
     def on_test_start(self) -> None:
         packed.clear_cache(self)
@@ -328,7 +383,8 @@ class FusionVOSystem(pl.LightningModule):
         self._log_exchange_fractions()
         self._log_trajectory_plots("val", self.val_odometry)
         average = results["average"]
-        if self.best_val is None or average["t_rel"] < self.best_val["average"]["t_rel"]:
+        key = self.hparams.select_on
+        if self.best_val is None or average[key] < self.best_val["average"][key]:
             self.best_val = {
                 "average": dict(average),
                 "sequences": {k: dict(v) for k, v in results.items() if k != "average"},
@@ -438,9 +494,26 @@ class FusionVOSystem(pl.LightningModule):
         if self.checkpoint_meta is not None:
             checkpoint["fusionvo"] = self.checkpoint_meta
         checkpoint["fusionvo_best_val"] = self.best_val
+        # A weights-only checkpoint keeps just the weights the nets hold: the average during validation
+        # (best.ckpt). A full one (the resume point) keeps the live weights in state_dict and the
+        # average apart, whichever the nets hold now.
+        if self.ema is not None and "optimizer_states" in checkpoint:
+            ema = self.ema.state_dict()
+            if ema.pop("swapped"):
+                state = checkpoint["state_dict"]
+                live, ema["average"] = ema["average"], {k: state[k] for k in ema["average"]}
+                checkpoint["state_dict"] = {**state, **live}
+            checkpoint[EMA_KEY] = ema
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         self.best_val = checkpoint.get("fusionvo_best_val")
+        ema = checkpoint.get(EMA_KEY)
+        if ema is None:
+            return
+        if self._fitting():  # resume: the live weights into the nets; the average continues (if on)
+            self._ema_to_load = ema if self.hparams.ema_decay is not None else None
+        else:  # test / validate / predict: the nets get the weights that were evaluated
+            checkpoint["state_dict"] = {**checkpoint["state_dict"], **ema["average"]}
 
 
 def _rebased(poses: np.ndarray) -> np.ndarray:
