@@ -11,6 +11,7 @@ from fusionvo.geometry import pose_vec_to_mat
 from fusionvo.losses import (
     LossOutput,
     SelfSupervisedLoss,
+    box_mean3x3,
     channel_exchange_regulariser,
     geometric_consistency,
     photometric_error,
@@ -135,6 +136,20 @@ def test_per_pixel_minimum_over_sources() -> None:
     e_left, e_right = photometric_error(left_ok, img), photometric_error(right_ok, img)
     expected = torch.minimum(e_left, e_right).mean()
     assert both.photometric.item() == pytest.approx(expected.item(), rel=1e-4)
+
+
+def test_box_mean_and_its_hand_written_backward_match_avg_pool() -> None:
+    gen = torch.Generator().manual_seed(3)
+    x = torch.rand(2, 3, 7, 9, generator=gen, dtype=torch.float64, requires_grad=True)
+    reference = torch.nn.functional.avg_pool2d(x, 3, stride=1)
+    out = box_mean3x3(x)
+    assert out.shape == (2, 3, 5, 7) and torch.allclose(out, reference, atol=1e-12)
+    weights = torch.rand(out.shape, generator=gen, dtype=torch.float64)
+    (grad,) = torch.autograd.grad((out * weights).sum(), x)
+    (expected,) = torch.autograd.grad((reference * weights).sum(), x)
+    assert torch.allclose(grad, expected, atol=1e-12)
+    assert grad[0, 0, 0, 0] == pytest.approx(weights[0, 0, 0, 0].item() / 9)  # a corner sits in one window
+    assert torch.autograd.gradcheck(box_mean3x3, (x[:1, :1].detach().requires_grad_(),))
 
 
 def test_ssim_matches_hand_computed_window() -> None:

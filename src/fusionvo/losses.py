@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -54,14 +55,35 @@ class LossOutput:
     automask: torch.Tensor
 
 
-def box_mean3x3(x: torch.Tensor) -> torch.Tensor:
-    """Mean over every 3×3 window (no padding): ``(..., H, W)`` → ``(..., H−2, W−2)``.
+def _box_sum3x3(x: torch.Tensor) -> torch.Tensor:
+    # in place into two fresh buffers: at 192x640 every extra full-size temporary costs page faults
+    rows = x[..., :-2] + x[..., 1:-1]
+    rows += x[..., 2:]
+    out = rows[..., :-2, :] + rows[..., 1:-1, :]
+    return out.add_(rows[..., 2:, :])
 
-    Separable sums of shifted views: on CPU, forward and backward together take about half the
-    time of ``F.avg_pool2d``'s kernel at the loss's sizes.
+
+class _BoxMean3x3(torch.autograd.Function):
+    """3×3 window mean with its adjoint as the backward: the same window sum over the zero-padded
+    gradient. Autograd's own backward of the shifted views would zero-fill a full-size tensor per
+    view, the largest cost of the loss at 192×640."""
+
+    @staticmethod
+    def forward(ctx: Any, x: torch.Tensor) -> torch.Tensor:
+        return _box_sum3x3(x).div_(9)
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> torch.Tensor:
+        return _box_sum3x3(F.pad(grad, (2, 2, 2, 2))).div_(9)
+
+
+def box_mean3x3(x: torch.Tensor) -> torch.Tensor:
+    """Mean over every 3×3 window (no padding): ``(B, C, H, W)`` → ``(B, C, H−2, W−2)``.
+
+    Separable sums of shifted views, forward and backward: on CPU about half the time of
+    ``F.avg_pool2d``'s kernels at the loss's sizes.
     """
-    x = x[..., :-2] + x[..., 1:-1] + x[..., 2:]
-    return (x[..., :-2, :] + x[..., 1:-1, :] + x[..., 2:, :]) / 9
+    return _BoxMean3x3.apply(x)
 
 
 def ssim(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
