@@ -9,6 +9,10 @@ subprocess so its peak memory (``ru_maxrss``) is its own.
 
     python benchmarks/train_throughput.py                               # the whole matrix (slow)
     python benchmarks/train_throughput.py --fusions mlf --steps 3       # mlf at both sizes, fp32 + bf16
+    python benchmarks/train_throughput.py --fusions mlf --allocator both   # + glibc's default allocator, ratio
+
+The children build the allocator setting as ``fusionvo.train`` does (``tune_cpu_allocator: true``
+in conf/train.yaml); ``--allocator default`` measures glibc's own.
 
 Reference (this machine, the authors' multi-layer pose net + Monodepth2 depth net with a trivial
 loss, no warping): 7.7 s per batch-4 step at 192x640 in fp32, 4.8 s under bf16 autocast, 0.95 s
@@ -34,6 +38,9 @@ BATCH = 4
 # seconds per batch-4 step of the authors' nets with a trivial loss: (H, W) -> {precision: s}
 REFERENCE_S = {(192, 640): {"fp32": 7.7, "bf16": 4.8}, (64, 192): {"fp32": 0.95}}
 BF16_TARGET_RATIO = 0.6  # bf16-mixed step / fp32 reference step
+# the child's extra config overrides (--allocator default: tune_cpu_allocator=false)
+EXTRA_OVERRIDES: list[str] = []
+ALLOCATORS = ("tuned", "default")
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -66,11 +73,13 @@ def build_system(fusion: str, height: int, width: int):
     from hydra import compose, initialize_config_dir
 
     from fusionvo.train import build_system as build
+    from fusionvo.train import configure_cpu_allocator
 
     overrides = [f"fusion={fusion}", f"data.height={height}", f"data.width={width}",
-                 "model.log_images_every_n_steps=0"]
+                 "model.log_images_every_n_steps=0", *EXTRA_OVERRIDES]
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
         cfg = compose("train", overrides=overrides)
+    configure_cpu_allocator(cfg)  # as fusionvo.train does
     return build(cfg), bool(cfg.trainer.get("deterministic", False))
 
 
@@ -140,15 +149,16 @@ def run_child(fusion: str, height: int, width: int, precision: str, steps: int, 
 
 
 def run_configuration(fusion: str, size: tuple[int, int], precision: str, steps: int, warmup: int,
-                      timeout: float) -> dict:
-    cmd = [sys.executable, __file__, "--child", fusion, f"{size[0]}x{size[1]}", precision, str(steps), str(warmup)]
+                      timeout: float, allocator: str = "tuned") -> dict:
+    cmd = [sys.executable, __file__, "--child", fusion, f"{size[0]}x{size[1]}", precision, str(steps), str(warmup),
+           allocator]
     env = {**os.environ, "PYTHONWARNINGS": "ignore"}
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env, cwd=REPO)
     lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
     if done.returncode != 0 or not lines:
         tail = (done.stderr or done.stdout)[-2000:]
         raise RuntimeError(f"configuration {fusion} {size} {precision} failed ({done.returncode}):\n{tail}")
-    return json.loads(lines[-1])
+    return {**json.loads(lines[-1]), "allocator": allocator}
 
 
 def ratio_text(seconds: float, reference: float | None) -> str:
@@ -176,11 +186,15 @@ def main(argv: list[str] | None = None) -> None:
                         help="comma list of fp32,bf16")
     parser.add_argument("--timeout", type=float, default=1800.0, help="seconds per configuration")
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
-    parser.add_argument("--child", nargs=5, metavar=("FUSION", "HxW", "PRECISION", "STEPS", "WARMUP"),
+    parser.add_argument("--allocator", choices=(*ALLOCATORS, "both"), default="tuned",
+                        help="tuned: glibc keeps freed memory, as fusionvo.train does by default "
+                             "(tune_cpu_allocator=true); default: glibc's own; both: each, and their ratio")
+    parser.add_argument("--child", nargs=6, metavar=("FUSION", "HxW", "PRECISION", "STEPS", "WARMUP", "ALLOCATOR"),
                         help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
-        fusion, size, precision, steps, warmup = args.child
+        fusion, size, precision, steps, warmup, allocator = args.child
+        EXTRA_OVERRIDES.append(f"tune_cpu_allocator={str(allocator == 'tuned').lower()}")
         height, width = parse_size(size)
         print(json.dumps(run_child(fusion, height, width, precision, int(steps), int(warmup))))
         return
@@ -192,26 +206,28 @@ def main(argv: list[str] | None = None) -> None:
     from rich.table import Table
 
     console = Console()
-    configs = [(f, s, p) for s in args.sizes for f in args.fusions for p in args.precision]
+    allocators = ALLOCATORS if args.allocator == "both" else (args.allocator,)
+    configs = [(f, s, p, a) for s in args.sizes for f in args.fusions for p in args.precision for a in allocators]
     load_before = os.getloadavg()
     results = []
     with Progress(console=console, transient=True) as progress:
         task = progress.add_task("training steps", total=len(configs))
-        for fusion, size, precision in configs:
-            progress.update(task, description=f"{fusion} {size[0]}x{size[1]} {precision}")
-            results.append(run_configuration(fusion, size, precision, args.steps, args.warmup, args.timeout))
+        for fusion, size, precision, allocator in configs:
+            progress.update(task, description=f"{fusion} {size[0]}x{size[1]} {precision} ({allocator} allocator)")
+            results.append(run_configuration(fusion, size, precision, args.steps, args.warmup, args.timeout,
+                                             allocator))
             progress.advance(task)
 
     table = Table(title=f"training step, batch {BATCH} × 3 frames, CPU ({os.cpu_count()} cores), "
                         f"{args.steps} timed steps after {args.warmup} warm-up")
-    for column in ("fusion", "size", "precision", "s/step", "min s/step", "CPU s/step", "samples/s",
+    for column in ("fusion", "size", "precision", "allocator", "s/step", "min s/step", "CPU s/step", "samples/s",
                    "peak RSS (MiB)", "vs fp32 ref", "vs same-precision ref", "target (mlf)"):
-        table.add_column(column, justify="right" if column not in ("fusion", "precision") else "left",
+        table.add_column(column, justify="right" if column not in ("fusion", "precision", "allocator") else "left",
                          no_wrap=True)
     for r in results:
         refs = REFERENCE_S.get((r["height"], r["width"]), {})
         table.add_row(
-            r["fusion"], f"{r['height']}x{r['width']}", r["precision"], f"{r['seconds_per_step']:.2f}",
+            r["fusion"], f"{r['height']}x{r['width']}", r["precision"], r["allocator"], f"{r['seconds_per_step']:.2f}",
             f"{r['min_seconds_per_step']:.2f}", f"{r['cpu_seconds_per_step']:.2f}", f"{r['samples_per_s']:.2f}", f"{r['peak_rss_mib']:.0f}", ratio_text(r["seconds_per_step"], refs.get("fp32")),
             ratio_text(r["seconds_per_step"], refs.get(r["precision"])), verdict(r),
         )
@@ -222,12 +238,21 @@ def main(argv: list[str] | None = None) -> None:
     console.print(f"1-min load average: {load_before[0]:.1f} before, {load_after[0]:.1f} after, on "
                   f"{os.cpu_count()} cores (a shared machine inflates s/step; CPU s/step much less)")
     console.print("reference: authors' nets, trivial loss: 192x640 fp32 7.7 s, bf16 autocast 4.8 s; 64x192 fp32 0.95 s")
-    speedups = {}
+    speedups: dict[tuple, dict[str, float]] = {}
     for r in results:
-        speedups.setdefault((r["fusion"], r["height"], r["width"]), {})[r["precision"]] = r["seconds_per_step"]
-    for (fusion, h, w), by_precision in speedups.items():
+        key = (r["fusion"], r["height"], r["width"], r["allocator"])
+        speedups.setdefault(key, {})[r["precision"]] = r["seconds_per_step"]
+    for (fusion, h, w, allocator), by_precision in speedups.items():
         if "fp32" in by_precision and "bf16" in by_precision:
-            console.print(f"{fusion} {h}x{w}: bf16-mixed / fp32 = {by_precision['bf16'] / by_precision['fp32']:.2f}")
+            console.print(f"{fusion} {h}x{w} ({allocator} allocator): bf16-mixed / fp32 = "
+                          f"{by_precision['bf16'] / by_precision['fp32']:.2f}")
+    for (fusion, h, w, allocator), by_precision in speedups.items():
+        default = speedups.get((fusion, h, w, "default"))
+        if allocator == "tuned" and default:
+            for precision, seconds in by_precision.items():
+                if precision in default:
+                    console.print(f"{fusion} {h}x{w} {precision}: tuned / default allocator = "
+                                  f"{seconds / default[precision]:.2f}")
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=2) + "\n")
 

@@ -594,3 +594,35 @@ def test_packed_path_is_used_only_for_inference():
         assert not packed.active(conv, x.contiguous())  # not channels-last
         assert not packed.active(conv.train(), x)  # training mode
     assert not packed.active(conv.eval(), x)  # autograd on
+
+
+_REFAULT_SCRIPT = """
+import resource, sys, torch
+from fusionvo.models import tune_cpu_allocator
+if sys.argv[1] == "tuned":
+    assert tune_cpu_allocator(max_cached_bytes=(1 << 31) - 1, heap_only=True)
+def faults():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+def step():  # a 96 MB tensor, as big as the loss tensors of a 192x640 training step, used and freed
+    torch.ones(24 << 20).sum()
+step()
+before = faults()
+for _ in range(3):
+    step()
+print(faults() - before)
+"""
+
+
+@pytest.mark.parametrize("mode", ["default", "tuned"])
+def test_heap_only_allocator_stops_refaulting_big_buffers(mode: str) -> None:
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", _REFAULT_SCRIPT, mode], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    faults = int(done.stdout.split()[-1])
+    pages = 3 * (96 << 20) // 4096  # what three fresh 96 MB buffers touch
+    if mode == "default":  # glibc mmaps and unmaps every such buffer: each use faults its pages in again
+        assert faults > pages // 2, faults
+    else:
+        assert faults < pages // 20, faults

@@ -289,6 +289,15 @@ def _summary_header(cfg: DictConfig) -> dict[str, Any]:
     }
 
 
+def configure_cpu_allocator(cfg: DictConfig) -> None:
+    """``tune_cpu_allocator: true``: glibc keeps freed memory (~2 GB) and serves big blocks from the heap."""
+    if cfg.get("tune_cpu_allocator", False):
+        from fusionvo.models import tune_cpu_allocator
+
+        if not tune_cpu_allocator(max_cached_bytes=(1 << 31) - 1, heap_only=True):
+            log.info("tune_cpu_allocator: no glibc here, the allocator is left as it is")
+
+
 def train(cfg: DictConfig) -> dict[str, Any]:
     """Fit, test and write the run directory; returns the ``metrics.json`` payload.
 
@@ -301,6 +310,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     from fusionvo.utils.run_files import straight_motion_baseline, write_metrics_json
 
     run_dir = Path(cfg.paths.output_dir)
+    configure_cpu_allocator(cfg)
     pl.seed_everything(cfg.seed, workers=True)
     datamodule = instantiate(cfg.data)
     system = build_system(cfg, run_dir=run_dir)

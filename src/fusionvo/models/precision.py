@@ -44,13 +44,16 @@ def module_precision(module: nn.Module) -> str:
     raise ValueError(f"module has mixed or unsupported parameter dtypes: {sorted(map(str, dtypes))}")
 
 
-def tune_cpu_allocator(max_cached_bytes: int = 1 << 30) -> bool:
+def tune_cpu_allocator(max_cached_bytes: int = 1 << 30, heap_only: bool = False) -> bool:
     """Stop glibc from handing every large activation buffer back to the OS (opt-in, process-wide).
 
     By default glibc serves allocations above a (dynamic) threshold with ``mmap`` and unmaps them on
     free, so every conv output of a 192×640 net is page-faulted in afresh; on a small VM that costs
     20–30 % of inference time. This raises the mmap threshold to its maximum (32 MiB) and keeps up to
-    ``max_cached_bytes`` of freed heap. Returns ``False`` (and changes nothing) where glibc is absent.
+    ``max_cached_bytes`` of freed heap. ``heap_only`` also serves the blocks above 32 MiB from the
+    heap (glibc's ``M_MMAP_MAX = 0``): what a training step at 192×640 allocates (60 MB loss
+    tensors); it then stops page-faulting them in at every step. Returns ``False`` (and changes
+    nothing) where glibc is absent.
     """
     name = ctypes.util.find_library("c")
     if name is None:
@@ -60,8 +63,10 @@ def tune_cpu_allocator(max_cached_bytes: int = 1 << 30) -> bool:
         mallopt = libc.mallopt
     except (OSError, AttributeError):
         return False
-    m_trim_threshold, m_top_pad, m_mmap_threshold = -1, -2, -3
+    m_trim_threshold, m_top_pad, m_mmap_threshold, m_mmap_max = -1, -2, -3, -4
     ok = mallopt(m_mmap_threshold, 32 << 20) == 1
-    ok &= mallopt(m_trim_threshold, int(max_cached_bytes)) == 1
+    ok &= mallopt(m_trim_threshold, min(int(max_cached_bytes), (1 << 31) - 1)) == 1  # mallopt takes an int
     ok &= mallopt(m_top_pad, 64 << 20) == 1
+    if heap_only:
+        ok &= mallopt(m_mmap_max, 0) == 1
     return bool(ok)
