@@ -1,6 +1,6 @@
 # @package _global_
 # The tiny-but-real CPU run on the embedded synthetic set (what `make train` runs): 64x192,
-# bf16 autocast, a time budget instead of epochs, the lr drop and validation counted in steps.
+# bf16 autocast, a step budget instead of epochs, the lr drop and validation counted in steps.
 #   python -m fusionvo.train experiment=synthetic_quick [fusion=rgb]
 # Measured figures and the runs behind these choices: experiments/results/make_train_cpu.md.
 defaults:
@@ -25,8 +25,11 @@ fusion:
 
 trainer:
   max_epochs: -1
-  max_steps: 5000
-  max_time: "00:00:13:00"     # DD:HH:MM:SS; whichever of max_steps / max_time comes first
+  # A step budget, so a run's result does not depend on how busy the machine is (fixed seed: the
+  # same numbers on any idle or busy CPU of this kind): ~13.5 min on the idle 2-core CPU. Test t_rel
+  # depends on it: the same trajectory tests at 23.0 % after 637 steps, 18.9 % after 682 (runs G5, G4).
+  max_steps: 700
+  max_time: "00:00:16:00"     # DD:HH:MM:SS; a guard only: whichever of max_steps / max_time comes first
   check_val_every_n_epoch: null
   val_check_interval: 150     # optimiser steps between validations (across epochs)
   log_every_n_steps: 10
@@ -47,7 +50,7 @@ model:
   # metric ranked first, test at 16.8 / 18.5.
   select_on: rpe_rot
   scheduler:
-    milestones: [450]         # steps: halve both rates for the last ~100 of the ~550 steps in 13 min
+    milestones: [450]         # steps: halve both rates for the last 250 of the 700 steps
     gamma: 0.5
   scheduler_interval: step
   log_images_every_n_steps: 150
