@@ -26,12 +26,14 @@ fusion:
 trainer:
   max_epochs: -1
   # A step budget, so a run's result does not depend on how busy the machine is (fixed seed: the
-  # same numbers on any idle or busy CPU of this kind): ~13.5 min on the idle 2-core CPU. Test t_rel
+  # same numbers on any idle or busy CPU of this kind): 9-13.5 min on the idle 2-core CPU. Test t_rel
   # depends on it: the same trajectory tests at 23.0 % after 637 steps, 18.9 % after 682 (runs G5, G4).
   max_steps: 700
   max_time: "00:00:16:00"     # DD:HH:MM:SS; a guard only: whichever of max_steps / max_time comes first
   check_val_every_n_epoch: null
-  val_check_interval: 150     # optimiser steps between validations (across epochs)
+  # optimiser steps between validations (across epochs); 700 is a multiple, so the last step is
+  # validated too (with 150, run G6 ended unvalidated and tested its step-599 checkpoint)
+  val_check_interval: 140
   log_every_n_steps: 10
 
 model:
@@ -53,8 +55,8 @@ model:
     milestones: [450]         # steps: halve both rates for the last 250 of the 700 steps
     gamma: 0.5
   scheduler_interval: step
-  log_images_every_n_steps: 150
+  log_images_every_n_steps: 140
 
 callbacks:
   last_checkpoint:
-    every_n_train_steps: 150
+    every_n_train_steps: 140
