@@ -10,6 +10,11 @@ subprocess so its peak memory (``ru_maxrss``) is its own.
     python benchmarks/train_throughput.py                               # the whole matrix (slow)
     python benchmarks/train_throughput.py --fusions mlf --steps 3       # mlf at both sizes, fp32 + bf16
     python benchmarks/train_throughput.py --fusions mlf --allocator both   # + glibc's default allocator, ratio
+    python benchmarks/train_throughput.py --fusions mlf --loss both        # + the reference loss, in this run
+
+Each figure is the median over the timed steps, after 2 untimed ones: on this VM the second step is
+still 2-3x the steady one (the memory it first touches faults in slowly), and a mean over few steps
+that includes it misstates the throughput of a run of hundreds of steps.
 
 The children build the allocator setting as ``fusionvo.train`` does (``tune_cpu_allocator: true``
 in conf/train.yaml); ``--allocator default`` measures glibc's own.
@@ -17,7 +22,8 @@ in conf/train.yaml); ``--allocator default`` measures glibc's own.
 Reference (this machine, the authors' multi-layer pose net + Monodepth2 depth net with a trivial
 loss, no warping): 7.7 s per batch-4 step at 192x640 in fp32, 4.8 s under bf16 autocast, 0.95 s
 at 64x192 in fp32. Target for ``mlf``: fp32 no slower than the reference, bf16-mixed at most
-0.6x the fp32 reference.
+0.6x the fp32 reference. ``--loss trivial`` runs that reference loss (no warping) on this project's
+own nets in the same run, so the cost of the real loss reads as a ratio free of the machine's noise.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ import argparse
 import json
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import time
@@ -41,6 +48,7 @@ BF16_TARGET_RATIO = 0.6  # bf16-mixed step / fp32 reference step
 # the child's extra config overrides (--allocator default: tune_cpu_allocator=false)
 EXTRA_OVERRIDES: list[str] = []
 ALLOCATORS = ("tuned", "default")
+LOSSES = ("real", "trivial")
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -109,7 +117,27 @@ def snippet_batches(height: int, width: int, num_scales: int):
     return Fixed()
 
 
-def run_child(fusion: str, height: int, width: int, precision: str, steps: int, warmup: int) -> dict:
+def trivial_loss(loss):
+    """The issue's reference loss on the same nets: no warping, no SSIM; a mean of the disparities and
+    pose entries, so depth and pose nets still get a backward."""
+    import torch
+
+    from fusionvo.losses import LossOutput
+
+    class TrivialLoss(type(loss)):
+        def forward(self, target, sources, target_disps, source_disps, poses, K, target_pyramid=None, bn_scales=()):
+            disps = [*target_disps, *(d for per_source in source_disps for d in per_source)]
+            total = sum(d.float().mean() for d in disps) + sum(p[:, :3, :].abs().mean() for p in poses)
+            zero = total.new_zeros(())
+            return LossOutput(total=total, photometric=zero, geometric=zero, smoothness=zero, regulariser=zero,
+                              warped=[s.detach() for s in sources], automask=torch.ones_like(target[:, :1]))
+
+    loss.__class__ = TrivialLoss
+    return loss
+
+
+def run_child(fusion: str, height: int, width: int, precision: str, steps: int, warmup: int,
+              loss: str = "real") -> dict:
     """Time ``steps`` training iterations after ``warmup`` ones; returns the figures as a dict."""
     import lightning.pytorch as pl
     import torch
@@ -117,6 +145,8 @@ def run_child(fusion: str, height: int, width: int, precision: str, steps: int, 
 
     torch.manual_seed(0)
     system, deterministic = build_system(fusion, height, width)
+    if loss == "trivial":
+        trivial_loss(system.loss)
     ends: list[tuple[float, float]] = []  # (wall, process CPU time) at the end of every iteration
 
     class StepTimer(pl.Callback):
@@ -135,12 +165,14 @@ def run_child(fusion: str, height: int, width: int, precision: str, steps: int, 
     durations = [b[0] - a[0] for a, b in pairs]
     # CPU seconds (all threads) per step: what the step costs whatever else shares the machine
     cpu_seconds = sum(b[1] - a[1] for a, b in pairs) / len(pairs)
-    seconds = sum(durations) / len(durations)
+    seconds = statistics.median(durations)  # robust to the odd step another process slows down
     peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
     return {
-        "fusion": fusion, "height": height, "width": width, "precision": precision, "steps": len(durations),
-        "seconds_per_step": seconds, "min_seconds_per_step": min(durations), "samples_per_s": BATCH / seconds,
-        "cpu_seconds_per_step": cpu_seconds,
+        "fusion": fusion, "loss": loss, "height": height, "width": width, "precision": precision,
+        "steps": len(durations),
+        "seconds_per_step": seconds, "mean_seconds_per_step": sum(durations) / len(durations),
+        "min_seconds_per_step": min(durations), "samples_per_s": BATCH / seconds,
+        "cpu_seconds_per_step": cpu_seconds, "durations": [round(d, 3) for d in durations],
         "peak_rss_mib": peak_kib / 1024.0, "threads": torch.get_num_threads(),
     }
 
@@ -149,15 +181,15 @@ def run_child(fusion: str, height: int, width: int, precision: str, steps: int, 
 
 
 def run_configuration(fusion: str, size: tuple[int, int], precision: str, steps: int, warmup: int,
-                      timeout: float, allocator: str = "tuned") -> dict:
+                      timeout: float, allocator: str = "tuned", loss: str = "real") -> dict:
     cmd = [sys.executable, __file__, "--child", fusion, f"{size[0]}x{size[1]}", precision, str(steps), str(warmup),
-           allocator]
+           allocator, loss]
     env = {**os.environ, "PYTHONWARNINGS": "ignore"}
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env, cwd=REPO)
     lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
     if done.returncode != 0 or not lines:
         tail = (done.stderr or done.stdout)[-2000:]
-        raise RuntimeError(f"configuration {fusion} {size} {precision} failed ({done.returncode}):\n{tail}")
+        raise RuntimeError(f"configuration {fusion} {size} {precision} ({loss} loss) failed ({done.returncode}):\n{tail}")
     return {**json.loads(lines[-1]), "allocator": allocator}
 
 
@@ -168,7 +200,7 @@ def ratio_text(seconds: float, reference: float | None) -> str:
 def verdict(result: dict) -> str:
     """Whether an ``mlf`` figure meets its target (other fusions have none)."""
     ref = REFERENCE_S.get((result["height"], result["width"]), {}).get("fp32")
-    if result["fusion"] != "mlf" or ref is None:
+    if result["fusion"] != "mlf" or result["loss"] != "real" or ref is None:
         return ""
     limit = ref if result["precision"] == "fp32" else BF16_TARGET_RATIO * ref
     ok = result["seconds_per_step"] <= limit
@@ -181,7 +213,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--sizes", type=lambda t: [parse_size(s) for s in t.split(",")],
                         default=[(64, 192), (192, 640)], help="comma list of HxW (default 64x192,192x640)")
     parser.add_argument("--steps", type=int, default=3, help="timed steps per configuration")
-    parser.add_argument("--warmup", type=int, default=1, help="untimed steps first (allocator, oneDNN caches)")
+    parser.add_argument("--warmup", type=int, default=2,
+                        help="untimed steps first: oneDNN primitives, Adam's state and the heap's growth. The 2nd "
+                             "step still runs 2-3x the steady one on this VM (its new pages fault in slowly), "
+                             "hence 2")
     parser.add_argument("--precision", type=parse_list(tuple(PRECISIONS)), default=list(PRECISIONS),
                         help="comma list of fp32,bf16")
     parser.add_argument("--timeout", type=float, default=1800.0, help="seconds per configuration")
@@ -189,14 +224,19 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--allocator", choices=(*ALLOCATORS, "both"), default="tuned",
                         help="tuned: glibc keeps freed memory, as fusionvo.train does by default "
                              "(tune_cpu_allocator=true); default: glibc's own; both: each, and their ratio")
-    parser.add_argument("--child", nargs=6, metavar=("FUSION", "HxW", "PRECISION", "STEPS", "WARMUP", "ALLOCATOR"),
+    parser.add_argument("--loss", choices=(*LOSSES, "both"), default="real",
+                        help="real: the self-supervised loss; trivial: the issue's reference (a mean of the "
+                             "outputs, no warping) on the same nets, measured in this run; both: each, and "
+                             "their ratio")
+    parser.add_argument("--child", nargs=7,
+                        metavar=("FUSION", "HxW", "PRECISION", "STEPS", "WARMUP", "ALLOCATOR", "LOSS"),
                         help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
-        fusion, size, precision, steps, warmup, allocator = args.child
+        fusion, size, precision, steps, warmup, allocator, loss = args.child
         EXTRA_OVERRIDES.append(f"tune_cpu_allocator={str(allocator == 'tuned').lower()}")
         height, width = parse_size(size)
-        print(json.dumps(run_child(fusion, height, width, precision, int(steps), int(warmup))))
+        print(json.dumps(run_child(fusion, height, width, precision, int(steps), int(warmup), loss)))
         return
     if args.steps < 1 or args.warmup < 1:
         parser.error("--steps and --warmup must be >= 1")
@@ -207,28 +247,31 @@ def main(argv: list[str] | None = None) -> None:
 
     console = Console()
     allocators = ALLOCATORS if args.allocator == "both" else (args.allocator,)
-    configs = [(f, s, p, a) for s in args.sizes for f in args.fusions for p in args.precision for a in allocators]
+    losses = LOSSES if args.loss == "both" else (args.loss,)
+    configs = [(f, s, p, a, lo) for s in args.sizes for f in args.fusions for p in args.precision
+               for a in allocators for lo in losses]
     load_before = os.getloadavg()
     results = []
     with Progress(console=console, transient=True) as progress:
         task = progress.add_task("training steps", total=len(configs))
-        for fusion, size, precision, allocator in configs:
-            progress.update(task, description=f"{fusion} {size[0]}x{size[1]} {precision} ({allocator} allocator)")
+        for fusion, size, precision, allocator, loss in configs:
+            progress.update(task, description=f"{fusion} {size[0]}x{size[1]} {precision} ({allocator} allocator, "
+                                              f"{loss} loss)")
             results.append(run_configuration(fusion, size, precision, args.steps, args.warmup, args.timeout,
-                                             allocator))
+                                             allocator, loss))
             progress.advance(task)
 
     table = Table(title=f"training step, batch {BATCH} × 3 frames, CPU ({os.cpu_count()} cores), "
                         f"{args.steps} timed steps after {args.warmup} warm-up")
-    for column in ("fusion", "size", "precision", "allocator", "s/step", "min s/step", "CPU s/step", "samples/s",
+    for column in ("fusion", "loss", "size", "precision", "allocator", "median s/step", "mean s/step", "min s/step", "CPU s/step", "samples/s",
                    "peak RSS (MiB)", "vs fp32 ref", "vs same-precision ref", "target (mlf)"):
-        table.add_column(column, justify="right" if column not in ("fusion", "precision", "allocator") else "left",
+        table.add_column(column, justify="right" if column not in ("fusion", "loss", "precision", "allocator") else "left",
                          no_wrap=True)
     for r in results:
         refs = REFERENCE_S.get((r["height"], r["width"]), {})
         table.add_row(
-            r["fusion"], f"{r['height']}x{r['width']}", r["precision"], r["allocator"], f"{r['seconds_per_step']:.2f}",
-            f"{r['min_seconds_per_step']:.2f}", f"{r['cpu_seconds_per_step']:.2f}", f"{r['samples_per_s']:.2f}", f"{r['peak_rss_mib']:.0f}", ratio_text(r["seconds_per_step"], refs.get("fp32")),
+            r["fusion"], r["loss"], f"{r['height']}x{r['width']}", r["precision"], r["allocator"], f"{r['seconds_per_step']:.2f}",
+            f"{r['mean_seconds_per_step']:.2f}", f"{r['min_seconds_per_step']:.2f}", f"{r['cpu_seconds_per_step']:.2f}", f"{r['samples_per_s']:.2f}", f"{r['peak_rss_mib']:.0f}", ratio_text(r["seconds_per_step"], refs.get("fp32")),
             ratio_text(r["seconds_per_step"], refs.get(r["precision"])), verdict(r),
         )
     if not console.is_terminal:
@@ -238,21 +281,24 @@ def main(argv: list[str] | None = None) -> None:
     console.print(f"1-min load average: {load_before[0]:.1f} before, {load_after[0]:.1f} after, on "
                   f"{os.cpu_count()} cores (a shared machine inflates s/step; CPU s/step much less)")
     console.print("reference: authors' nets, trivial loss: 192x640 fp32 7.7 s, bf16 autocast 4.8 s; 64x192 fp32 0.95 s")
-    speedups: dict[tuple, dict[str, float]] = {}
-    for r in results:
-        key = (r["fusion"], r["height"], r["width"], r["allocator"])
-        speedups.setdefault(key, {})[r["precision"]] = r["seconds_per_step"]
-    for (fusion, h, w, allocator), by_precision in speedups.items():
-        if "fp32" in by_precision and "bf16" in by_precision:
-            console.print(f"{fusion} {h}x{w} ({allocator} allocator): bf16-mixed / fp32 = "
-                          f"{by_precision['bf16'] / by_precision['fp32']:.2f}")
-    for (fusion, h, w, allocator), by_precision in speedups.items():
-        default = speedups.get((fusion, h, w, "default"))
-        if allocator == "tuned" and default:
-            for precision, seconds in by_precision.items():
-                if precision in default:
-                    console.print(f"{fusion} {h}x{w} {precision}: tuned / default allocator = "
-                                  f"{seconds / default[precision]:.2f}")
+    seconds = {(r["fusion"], r["loss"], r["height"], r["width"], r["allocator"], r["precision"]): r["seconds_per_step"]
+               for r in results}
+    for (fusion, loss, h, w, allocator, precision), value in seconds.items():
+        if precision == "bf16" and (fp32 := seconds.get((fusion, loss, h, w, allocator, "fp32"))):
+            console.print(f"{fusion} {h}x{w} {loss} loss ({allocator} allocator): bf16-mixed / fp32 = {value / fp32:.2f}")
+    for (fusion, loss, h, w, allocator, precision), value in seconds.items():
+        if allocator == "tuned" and (default := seconds.get((fusion, loss, h, w, "default", precision))):
+            console.print(f"{fusion} {h}x{w} {precision} {loss} loss: tuned / default allocator = {value / default:.2f}")
+    for (fusion, loss, h, w, allocator, precision), value in seconds.items():
+        if loss != "real" or not (trivial := seconds.get((fusion, "trivial", h, w, allocator, "fp32"))):
+            continue
+        same = seconds.get((fusion, "trivial", h, w, allocator, precision))
+        limit = 1.0 if precision == "fp32" else BF16_TARGET_RATIO
+        line = (f"{fusion} {h}x{w} {precision} ({allocator} allocator), in-run reference: real loss / trivial-loss "
+                f"fp32 step = {value / trivial:.2f} (target ≤ {limit:.2f})")
+        if same is not None and precision != "fp32":
+            line += f"; real / trivial at {precision} = {value / same:.2f}"
+        console.print(line)
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=2) + "\n")
 

@@ -6,11 +6,13 @@ import math
 
 import pytest
 import torch
+import torch.nn.functional as F
 
 from fusionvo.geometry import pose_vec_to_mat
 from fusionvo.losses import (
     LossOutput,
     SelfSupervisedLoss,
+    SSIMReference,
     box_mean3x3,
     channel_exchange_regulariser,
     geometric_consistency,
@@ -175,6 +177,35 @@ def test_ssim_matches_hand_computed_window() -> None:
     assert photometric_error(x.expand(1, 3, 6, 7), x.expand(1, 3, 6, 7)).abs().max().item() < 1e-6
     err = photometric_error(x.expand(1, 3, 6, 7), y.expand(1, 3, 6, 7))
     assert err.shape == (1, 1, 6, 7) and (err > 0).all() and (err <= 1).all()
+
+
+def test_ssim_with_reused_target_statistics_matches_the_five_statistic_formula() -> None:
+    """SSIMReference reuses the target's window statistics; values and both gradients stay those of the
+    textbook formula over five pooled statistics."""
+    gen = torch.Generator().manual_seed(5)
+    x = torch.rand(2, 3, 9, 11, generator=gen, dtype=torch.float64).requires_grad_()
+    y = torch.rand(2, 3, 9, 11, generator=gen, dtype=torch.float64).requires_grad_()
+
+    def five_statistics(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        pool = lambda t: F.avg_pool2d(F.pad(t, (1, 1, 1, 1), mode="reflect"), 3, 1)  # noqa: E731
+        ma, mb = pool(a), pool(b)
+        va, vb, cov = pool(a * a) - ma**2, pool(b * b) - mb**2, pool(a * b) - ma * mb
+        c1, c2 = 0.01**2, 0.03**2
+        return (2 * ma * mb + c1) * (2 * cov + c2) / ((ma**2 + mb**2 + c1) * (va + vb + c2))
+
+    expected = five_statistics(x, y)
+    weights = torch.rand(expected.shape, generator=gen, dtype=torch.float64)
+    gx, gy = torch.autograd.grad((expected * weights).sum(), (x, y))
+    for target in (y, SSIMReference.of(y)):
+        got = ssim(x, target)
+        assert torch.allclose(got, expected, atol=1e-12)
+        hx, hy = torch.autograd.grad((got * weights).sum(), (x, y))
+        assert torch.allclose(hx, gx, atol=1e-12) and torch.allclose(hy, gy, atol=1e-12)
+    # one reference serves several predictions; a mismatched one is refused by shape
+    ref = SSIMReference.of(y.detach())
+    assert torch.allclose(photometric_error(x, ref), photometric_error(x, y), atol=1e-12)
+    with pytest.raises(ValueError, match=r"reference image \(2, 3, 9, 11\)"):
+        ssim(x[:1], ref)
 
 
 def test_regulariser_matches_hand_value() -> None:

@@ -86,38 +86,74 @@ def box_mean3x3(x: torch.Tensor) -> torch.Tensor:
     return _BoxMean3x3.apply(x)
 
 
-def ssim(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+@dataclass
+class SSIMReference:
+    """The local statistics of the fixed image of an SSIM, computed once and reused.
+
+    The target of the photometric error is the same image at every scale and for the identity error,
+    so its window mean and variance are computed once per loss, not once per warped source and scale
+    (0.76× the loss's forward + backward at 64×192, 0.84× at 192×640).
+
+    Attributes:
+        image: ``(B, C, H, W)`` the image itself.
+        mean: ``(B, C, H, W)`` 3×3 window mean ``μ_y`` (reflection padding).
+        mean_sq_c1: ``μ_y² + C1``.
+        var_c2: ``σ_y² + C2``.
+    """
+
+    image: torch.Tensor
+    mean: torch.Tensor
+    mean_sq_c1: torch.Tensor
+    var_c2: torch.Tensor
+
+    @classmethod
+    def of(cls, y: torch.Tensor) -> SSIMReference:
+        """Statistics of ``y (B, C, H, W)`` in [0, 1] (differentiable if ``y`` is)."""
+        padded = F.pad(torch.cat([y, y * y], dim=1), (1, 1, 1, 1), mode="reflect")
+        mean, mean_of_sq = box_mean3x3(padded).chunk(2, dim=1)
+        mean_sq = mean * mean
+        return cls(image=y, mean=mean, mean_sq_c1=mean_sq + _SSIM_C1, var_c2=mean_of_sq - mean_sq + _SSIM_C2)
+
+
+def ssim(x: torch.Tensor, y: torch.Tensor | SSIMReference) -> torch.Tensor:
     """Per-pixel SSIM over 3×3 windows with reflection padding (Monodepth2's variant).
 
     kornia's SSIM uses a Gaussian window, which gives different values, hence this one.
 
     Args:
-        x, y: ``(B, C, H, W)`` images in [0, 1].
+        x: ``(B, C, H, W)`` image in [0, 1], differentiable.
+        y: ``(B, C, H, W)`` image in [0, 1], or its :class:`SSIMReference` (to reuse its statistics).
 
     Returns:
         ``(B, C, H, W)`` SSIM index (1 = identical).
     """
-    # One pad + 3x3 mean for all five local statistics.
-    stats = torch.cat([x, y, x * x, y * y, x * y], dim=1)
-    stats = box_mean3x3(F.pad(stats, (1, 1, 1, 1), mode="reflect"))
-    mu_x, mu_y, xx, yy, xy = stats.chunk(5, dim=1)
-    var_x, var_y, cov = xx - mu_x**2, yy - mu_y**2, xy - mu_x * mu_y
-    num = (2 * mu_x * mu_y + _SSIM_C1) * (2 * cov + _SSIM_C2)
-    den = (mu_x**2 + mu_y**2 + _SSIM_C1) * (var_x + var_y + _SSIM_C2)
+    ref = y if isinstance(y, SSIMReference) else SSIMReference.of(y)
+    if tuple(ref.image.shape) != tuple(x.shape):
+        raise ValueError(f"ssim: x has shape {tuple(x.shape)} but the reference image {tuple(ref.image.shape)}")
+    # One pad + 3x3 mean for the three statistics that involve x.
+    stats = torch.cat([x, x * x, x * ref.image], dim=1)
+    mu_x, xx, xy = box_mean3x3(F.pad(stats, (1, 1, 1, 1), mode="reflect")).chunk(3, dim=1)
+    mu_x_sq = mu_x * mu_x
+    num = (2 * mu_x * ref.mean + _SSIM_C1) * (2 * (xy - mu_x * ref.mean) + _SSIM_C2)
+    den = (mu_x_sq + ref.mean_sq_c1) * (xx - mu_x_sq + ref.var_c2)
     return num / den
 
 
-def photometric_error(pred: torch.Tensor, target: torch.Tensor, ssim_weight: float = 0.85) -> torch.Tensor:
+def photometric_error(
+    pred: torch.Tensor, target: torch.Tensor | SSIMReference, ssim_weight: float = 0.85
+) -> torch.Tensor:
     """Monodepth2 photometric error ``w·(1 − SSIM)/2 + (1 − w)·|pred − target|``, averaged over channels.
 
     Args:
-        pred, target: ``(B, C, H, W)`` images in [0, 1].
+        pred: ``(B, C, H, W)`` image in [0, 1].
+        target: ``(B, C, H, W)`` image in [0, 1], or its :class:`SSIMReference` (reused across calls).
         ssim_weight: ``w``.
 
     Returns:
         ``(B, 1, H, W)`` per-pixel error.
     """
-    l1 = (pred - target).abs().mean(dim=1, keepdim=True)
+    image = target.image if isinstance(target, SSIMReference) else target
+    l1 = (pred - image).abs().mean(dim=1, keepdim=True)
     if ssim_weight == 0:
         return l1
     dssim = ((1 - ssim(pred, target)) / 2).clamp(0, 1).mean(dim=1, keepdim=True)
@@ -335,9 +371,10 @@ class SelfSupervisedLoss(nn.Module):
         K_inv = torch.linalg.inv(K.float() if K.dtype in (torch.float16, torch.bfloat16) else K)
         K_inv_rep = K_inv.repeat(num_src, 1, 1)
 
+        target_ref = SSIMReference.of(target_rep) if self.ssim_weight > 0 else target_rep
         identity_err = None
         if self.automask:
-            identity_err = photometric_error(src_stack, target_rep, self.ssim_weight)
+            identity_err = photometric_error(src_stack, target_ref, self.ssim_weight)
             identity_err = identity_err + torch.randn_like(identity_err) * _TIE_NOISE
             identity_err = identity_err.view(num_src, b, 1, h, w)
 
@@ -349,7 +386,7 @@ class SelfSupervisedLoss(nn.Module):
             warp = view_synthesis(src_stack, depth.repeat(num_src, 1, 1, 1), T_stack, K_rep, K_inv_rep)
 
             # Photometric: per-pixel minimum over [identity errors..., reprojection errors...].
-            reproj_err = photometric_error(warp.warped, target_rep, self.ssim_weight).view(
+            reproj_err = photometric_error(warp.warped, target_ref, self.ssim_weight).view(
                 num_src, b, 1, h, w
             )
             candidates = reproj_err if identity_err is None else torch.cat([identity_err, reproj_err], dim=0)
