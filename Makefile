@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export WANDB_MODE ?= offline
 
-.PHONY: install train test lint bench study clean
+.PHONY: install train test lint bench study gpu-wheels clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -36,6 +36,18 @@ bench: $(STAMP)
 
 study: $(STAMP)
 	$(BIN)/python experiments/run_study.py $(ARGS)
+
+# Wheels for benchmarks/gpu_check.sh on the device machine (Python 3.12, no network there): what its
+# image lacks, at the versions installed here. antlr4 4.9.3 is only an sdist on PyPI: built here.
+GPU_WHEELS := hydra-core omegaconf kornia kornia_rs
+gpu-wheels: $(STAMP)
+	mkdir -p .whl
+	grep -qxF '/.whl/' .git/info/exclude 2>/dev/null || echo '/.whl/' >> .git/info/exclude
+	$(BIN)/pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
+	  --platform manylinux_2_28_x86_64 --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 -d .whl \
+	  $$(for p in $(GPU_WHEELS); do echo "$$p==$$($(BIN)/python -c "import importlib.metadata as m; print(m.version('$$p'))")"; done)
+	$(BIN)/pip wheel -q --no-deps -w .whl "antlr4-python3-runtime==$$($(BIN)/python -c "import importlib.metadata as m; print(m.version('antlr4-python3-runtime'))")"
+	ls .whl
 
 clean:
 	rm -rf $(VENV) outputs logs .pytest_cache

@@ -91,7 +91,7 @@ def build_system(fusion: str, height: int, width: int):
     return build(cfg), bool(cfg.trainer.get("deterministic", False))
 
 
-def snippet_batches(height: int, width: int, num_scales: int):
+def snippet_batches(height: int, width: int, num_scales: int, batch: int = BATCH):
     """A dataset yielding one fixed train batch (``frames``, ``frames_aug``, ``K``, ``pyramid``)."""
     import torch
     from torch.utils.data import Dataset
@@ -100,9 +100,9 @@ def snippet_batches(height: int, width: int, num_scales: int):
 
     generator = torch.Generator().manual_seed(0)
     # smooth random images (a blurred noise field), so SSIM and the auto-mask see texture, not noise
-    coarse = torch.rand(BATCH * 3, 3, height // 8, width // 8, generator=generator)
+    coarse = torch.rand(batch * 3, 3, height // 8, width // 8, generator=generator)
     frames = torch.nn.functional.interpolate(coarse, size=(height, width), mode="bilinear", align_corners=False)
-    frames = frames.view(BATCH, 3, 3, height, width)
+    frames = frames.view(batch, 3, 3, height, width)
     K = torch.tensor([[0.58 * width, 0.0, 0.5 * width], [0.0, 1.92 * height, 0.5 * height], [0.0, 0.0, 1.0]])
 
     class Fixed(Dataset):
@@ -111,7 +111,7 @@ def snippet_batches(height: int, width: int, num_scales: int):
 
         def __getitem__(self, index: int) -> dict:
             # the pyramid is built per batch, as the datamodule does in on_after_batch_transfer
-            return {"frames": frames, "frames_aug": frames, "K": K.expand(BATCH, 3, 3).clone(),
+            return {"frames": frames, "frames_aug": frames, "K": K.expand(batch, 3, 3).clone(),
                     "pyramid": build_pyramid(frames, num_scales)}
 
     return Fixed()
@@ -137,28 +137,41 @@ def trivial_loss(loss):
 
 
 def run_child(fusion: str, height: int, width: int, precision: str, steps: int, warmup: int,
-              loss: str = "real") -> dict:
-    """Time ``steps`` training iterations after ``warmup`` ones; returns the figures as a dict."""
+              loss: str = "real", batch: int = BATCH, accelerator: str = "cpu",
+              overrides: tuple[str, ...] = ()) -> dict:
+    """Time ``steps`` training iterations after ``warmup`` ones; returns the figures as a dict.
+
+    ``accelerator="gpu"`` (benchmarks/gpu_check.py) times on CUDA, synchronising at every step end,
+    and adds the peak GPU memory.
+    """
     import lightning.pytorch as pl
     import torch
     from torch.utils.data import DataLoader
 
     torch.manual_seed(0)
+    EXTRA_OVERRIDES.extend(overrides)
     system, deterministic = build_system(fusion, height, width)
+    cuda = accelerator == "gpu"
+    if cuda:
+        torch.cuda.reset_peak_memory_stats()
     if loss == "trivial":
         trivial_loss(system.loss)
     ends: list[tuple[float, float]] = []  # (wall, process CPU time) at the end of every iteration
 
     class StepTimer(pl.Callback):
         def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+            if cuda:
+                torch.cuda.synchronize()  # kernels run asynchronously: time them, not their launch
             ends.append((time.perf_counter(), time.process_time()))
 
     trainer = pl.Trainer(
-        accelerator="cpu", devices=1, precision=PRECISIONS[precision], max_steps=warmup + steps, max_epochs=-1,
+        accelerator=accelerator, devices=1, precision=PRECISIONS[precision], max_steps=warmup + steps, max_epochs=-1,
         logger=False, enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
-        limit_val_batches=0, num_sanity_val_steps=0, deterministic=deterministic, callbacks=[StepTimer()],
+        limit_val_batches=0, num_sanity_val_steps=0, callbacks=[StepTimer()],
+        # on CUDA as conf/trainer/gpu.yaml: cuDNN autotuning, no deterministic kernels
+        deterministic=deterministic and not cuda, benchmark=True if cuda else None,
     )
-    loader = DataLoader(snippet_batches(height, width, system.loss.num_scales), batch_size=None, num_workers=0)
+    loader = DataLoader(snippet_batches(height, width, system.loss.num_scales, batch), batch_size=None, num_workers=0)
     trainer.fit(system, train_dataloaders=loader)
     # iteration k = from the end of iteration k-1 to its own end: fetch, forward, loss, backward, step
     pairs = list(zip(ends[warmup - 1:-1], ends[warmup:]))
@@ -171,9 +184,11 @@ def run_child(fusion: str, height: int, width: int, precision: str, steps: int, 
         "fusion": fusion, "loss": loss, "height": height, "width": width, "precision": precision,
         "steps": len(durations),
         "seconds_per_step": seconds, "mean_seconds_per_step": sum(durations) / len(durations),
-        "min_seconds_per_step": min(durations), "samples_per_s": BATCH / seconds,
+        "min_seconds_per_step": min(durations), "samples_per_s": batch / seconds, "batch": batch,
         "cpu_seconds_per_step": cpu_seconds, "durations": [round(d, 3) for d in durations],
         "peak_rss_mib": peak_kib / 1024.0, "threads": torch.get_num_threads(),
+        **({"peak_gpu_mib": torch.cuda.max_memory_allocated() / 2**20,
+            "device": torch.cuda.get_device_name()} if cuda else {}),
     }
 
 

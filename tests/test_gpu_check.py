@@ -1,0 +1,54 @@
+"""benchmarks/gpu_check.py, the prepared GPU check: its plumbing on CPU (--smoke), so that a lent device's
+few minutes are not spent on a broken script. No GPU is needed or used."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+SCRIPT = REPO / "benchmarks" / "gpu_check.py"
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the refusal on a machine without CUDA")
+def test_without_cuda_it_refuses_in_one_line(tmp_path: Path) -> None:
+    done = subprocess.run([sys.executable, str(SCRIPT), "--out", str(tmp_path)], capture_output=True, text=True)
+    assert done.returncode == 2
+    assert "no CUDA device visible" in done.stderr and "--smoke" in done.stderr
+    assert "Traceback" not in done.stderr
+
+
+def test_smoke_run_measures_every_part_and_writes_the_report(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    cmd = [sys.executable, str(SCRIPT), "--smoke", "--out", str(out), "--steps", "1", "--iters", "2",
+           "--train-steps", "2", "--val-every", "2"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    report = json.loads((out / "gpu_check.json").read_text())
+    assert report["smoke"] is True
+
+    steps = {row["precision"]: row for row in report["train_step"]}
+    assert set(steps) == {"bf16", "fp32"}
+    for row in steps.values():
+        assert "error" not in row, row.get("error")
+        assert row["batch"] == 2 and (row["height"], row["width"]) == (64, 192)
+        assert row["seconds_per_step"] > 0 and row["steps"] == 1
+
+    inference = {row["precision"]: row for row in report["pose_inference"]}
+    assert set(inference) == {"fp32", "bf16"}
+    # the whole pair (depth net on both frames + pose net) costs more than the pose net alone
+    assert all(0 < row["pose_net_ms"] < row["pair_ms"] for row in inference.values())
+
+    e2e = report["end_to_end"]
+    assert e2e["returncode"] == 0, e2e.get("error")
+    assert "experiment=paper_kitti" in e2e["command"] and "data=synthetic" in e2e["command"]
+    metrics = e2e["metrics"]
+    assert metrics["status"] == "ok" and metrics["test"]["average"]["ate_rmse"] > 0
+    assert (out / "paper_kitti_run" / ".hydra" / "config.yaml").is_file()
+    text = (out / "gpu_check.md").read_text()
+    assert "smoke run on CPU" in text and "## End to end" in text and "| bf16 | 64x192 | 2 |" in text
