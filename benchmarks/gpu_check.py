@@ -5,7 +5,8 @@
     python benchmarks/gpu_check.py --out DIR --smoke   # the same code on CPU at toy sizes (plumbing only)
 
 Three parts, each written to ``DIR/gpu_check.json`` and ``DIR/gpu_check.md`` as soon as it ends, so a run
-cut short still leaves what it measured:
+cut short still leaves what it measured (the end-to-end run's data and checkpoints go to ``--work``;
+its log and metrics.json are copied into DIR):
 
 1. **Training step of the paper's setting**: 192×640, batch 12, ``mlf``, the real loss, Adam, in
    bf16-mixed and fp32 (``benchmarks/train_throughput.py``'s step, synchronised on CUDA), median s/step
@@ -24,9 +25,11 @@ import argparse
 import json
 import os
 import platform
+import shutil
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -118,10 +121,14 @@ def pose_inference(smoke: bool, iters: int) -> list[dict]:
     return rows
 
 
-def end_to_end(out: Path, smoke: bool, train_steps: int, val_every: int) -> dict:
-    """Part 3: data generation, then paper_kitti on it; wall times and the run's test metrics."""
-    data_root = out / "synthetic_paper"
-    run_dir = out / "paper_kitti_run"
+def end_to_end(out: Path, work: Path, smoke: bool, train_steps: int, val_every: int) -> dict:
+    """Part 3: data generation, then paper_kitti on it; wall times and the run's test metrics.
+
+    Data and run directory go to ``work``; only the log and metrics.json are copied to ``out`` (a device
+    machine returns a few small files from $OUT, and checkpoints are not among them).
+    """
+    data_root = work / "synthetic_paper"
+    run_dir = work / "paper_kitti_run"
     size = SMOKE_SIZE if smoke else PAPER_SIZE
     generator = [f"height={size[0]}", f"width={size[1]}", "num_train=2", "num_val=1", "num_test=2",
                  "frames=[40,40]" if smoke else "frames=[260,260]", f"workers={min(5, os.cpu_count() or 1)}"]
@@ -142,6 +149,7 @@ def end_to_end(out: Path, smoke: bool, train_steps: int, val_every: int) -> dict
     ]
     if smoke:
         overrides += ["trainer=cpu", f"data.batch_size={SMOKE_BATCH}", "data.eval_batch_size=4"]
+    shutil.rmtree(run_dir, ignore_errors=True)  # a rerun must not read the last run's metrics.json
     start = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "fusionvo.train", *overrides], cwd=REPO, capture_output=True,
                           text=True, env={**os.environ, "WANDB_MODE": "disabled"})
@@ -149,8 +157,10 @@ def end_to_end(out: Path, smoke: bool, train_steps: int, val_every: int) -> dict
     (out / "paper_kitti_run.log").write_text(done.stdout[-200_000:] + "\n--- stderr ---\n" + done.stderr[-200_000:])
     result = {"command": "python -m fusionvo.train " + " ".join(overrides), "returncode": done.returncode,
               "generate_s": generated_s, "train_and_test_s": trained_s, "steps": train_steps}
+    result["run_dir"] = str(run_dir)
     metrics_file = run_dir / "metrics.json"
     if metrics_file.is_file():
+        shutil.copyfile(metrics_file, out / "paper_kitti_metrics.json")
         metrics = json.loads(metrics_file.read_text())
         keys = ("status", "error", "test", "baseline_straight", "best_val", "train_seconds", "test_depth")
         result["metrics"] = {key: metrics[key] for key in keys if key in metrics}
@@ -211,6 +221,8 @@ def markdown(report: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, default=Path(os.environ.get("OUT", REPO / "logs" / "gpu_check")))
+    parser.add_argument("--work", type=Path, default=Path(tempfile.gettempdir()) / "fusionvo_gpu_check",
+                        help="where the end-to-end data and run directory go (not --out: checkpoints are big)")
     parser.add_argument("--smoke", action="store_true", help="CPU, toy sizes: checks the script, not the GPU")
     parser.add_argument("--steps", type=int, default=8, help="timed training steps per precision")
     parser.add_argument("--iters", type=int, default=50, help="timed pose-inference calls per precision")
@@ -247,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
         elif part == "pose_inference":
             report[part] = pose_inference(args.smoke, args.iters)
         else:
-            report[part] = end_to_end(args.out, args.smoke, args.train_steps, args.val_every)
+            report[part] = end_to_end(args.out, args.work, args.smoke, args.train_steps, args.val_every)
         print(f"[gpu_check] {part} done in {time.perf_counter() - start:.0f} s", flush=True)
         save()
     print(markdown(report))

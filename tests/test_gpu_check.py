@@ -25,7 +25,8 @@ def test_without_cuda_it_refuses_in_one_line(tmp_path: Path) -> None:
 
 def test_smoke_run_measures_every_part_and_writes_the_report(tmp_path: Path) -> None:
     out = tmp_path / "out"
-    cmd = [sys.executable, str(SCRIPT), "--smoke", "--out", str(out), "--steps", "1", "--iters", "2",
+    cmd = [sys.executable, str(SCRIPT), "--smoke", "--out", str(out), "--work", str(tmp_path / "work"),
+           "--steps", "1", "--iters", "2",
            "--train-steps", "2", "--val-every", "2"]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
@@ -49,6 +50,9 @@ def test_smoke_run_measures_every_part_and_writes_the_report(tmp_path: Path) -> 
     assert "experiment=paper_kitti" in e2e["command"] and "data=synthetic" in e2e["command"]
     metrics = e2e["metrics"]
     assert metrics["status"] == "ok" and metrics["test"]["average"]["ate_rmse"] > 0
-    assert (out / "paper_kitti_run" / ".hydra" / "config.yaml").is_file()
+    assert (tmp_path / "work" / "paper_kitti_run" / ".hydra" / "config.yaml").is_file()
+    # what comes back from a device machine: the report, the run's log and metrics, no checkpoints
+    assert sorted(p.name for p in out.iterdir()) == [
+        "gpu_check.json", "gpu_check.md", "paper_kitti_metrics.json", "paper_kitti_run.log"]
     text = (out / "gpu_check.md").read_text()
     assert "smoke run on CPU" in text and "## End to end" in text and "| bf16 | 64x192 | 2 |" in text
