@@ -125,6 +125,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     sweep_dir = (args.sweep_dir or SWEEPS / name / stamp).resolve()
     results_dir = (args.results_dir or RESULTS / name).resolve()
     command = train_command(sweep_dir, args.seeds, args.quick, extra)
+    commit = git_commit()  # before training: a long study may outlive the checkout's HEAD
     if args.dry_run:
         print(" ".join(command))
         return 0
@@ -149,7 +150,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "sweep_dir": str(sweep_dir),
         "seeds": args.seeds,
         "quick": args.quick,
-        "commit": git_commit(),
+        "commit": commit,
         "date": stamp,
     }
     written = publish(sweep_dir, results_dir, provenance)

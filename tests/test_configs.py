@@ -157,6 +157,8 @@ def test_fusion_study_is_a_multirun_over_the_six_fusions(tmp_path: Path) -> None
     assert cfg.hydra.sweeper.params.fusion.split(",") == list(FUSIONS)
     assert cfg.experiment_name == "fusion_study"
     assert cfg.data.height == 64 and cfg.model.scheduler_interval == "step"  # the synthetic_quick base
+    # the same step budget for every variant: make train's time guard does not cut the slower nets
+    assert cfg.trainer.max_steps == 700 and cfg.trainer.max_time is None
 
 
 def test_optuna_search_space_targets_real_keys(tmp_path: Path) -> None:

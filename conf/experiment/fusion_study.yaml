@@ -10,6 +10,11 @@ defaults:
 
 experiment_name: fusion_study
 
+trainer:
+  # every variant gets synthetic_quick's full 700 steps: its 16-min guard is for make train's 20-min
+  # budget and cut the slower two-stream nets short (late 581, middle 580 steps in the 2026-12-13 run)
+  max_time: null
+
 hydra:
   mode: MULTIRUN
   sweeper:
