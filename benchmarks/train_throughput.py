@@ -45,8 +45,6 @@ BATCH = 4
 # seconds per batch-4 step of the authors' nets with a trivial loss: (H, W) -> {precision: s}
 REFERENCE_S = {(192, 640): {"fp32": 7.7, "bf16": 4.8}, (64, 192): {"fp32": 0.95}}
 BF16_TARGET_RATIO = 0.6  # bf16-mixed step / fp32 reference step
-# the child's extra config overrides (--allocator default: tune_cpu_allocator=false)
-EXTRA_OVERRIDES: list[str] = []
 ALLOCATORS = ("tuned", "default")
 LOSSES = ("real", "trivial")
 
@@ -76,15 +74,16 @@ def parse_list(choices: tuple[str, ...] | list[str]):
 # ------------------------------------------------------------------------------------------ child
 
 
-def build_system(fusion: str, height: int, width: int):
-    """The training system exactly as ``fusionvo.train`` builds it for ``fusion`` at ``height x width``."""
+def build_system(fusion: str, height: int, width: int, extra: tuple[str, ...] = ()):
+    """The training system exactly as ``fusionvo.train`` builds it for ``fusion`` at ``height x width``,
+    with ``extra`` config overrides (e.g. ``tune_cpu_allocator=false``)."""
     from hydra import compose, initialize_config_dir
 
     from fusionvo.train import build_system as build
     from fusionvo.train import configure_cpu_allocator
 
     overrides = [f"fusion={fusion}", f"data.height={height}", f"data.width={width}",
-                 "model.log_images_every_n_steps=0", *EXTRA_OVERRIDES]
+                 "model.log_images_every_n_steps=0", *extra]
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
         cfg = compose("train", overrides=overrides)
     configure_cpu_allocator(cfg)  # as fusionvo.train does
@@ -149,8 +148,7 @@ def run_child(fusion: str, height: int, width: int, precision: str, steps: int, 
     from torch.utils.data import DataLoader
 
     torch.manual_seed(0)
-    EXTRA_OVERRIDES.extend(overrides)
-    system, deterministic = build_system(fusion, height, width)
+    system, deterministic = build_system(fusion, height, width, overrides)
     cuda = accelerator == "gpu"
     if cuda:
         torch.cuda.reset_peak_memory_stats()
@@ -249,9 +247,10 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if args.child:
         fusion, size, precision, steps, warmup, allocator, loss = args.child
-        EXTRA_OVERRIDES.append(f"tune_cpu_allocator={str(allocator == 'tuned').lower()}")
         height, width = parse_size(size)
-        print(json.dumps(run_child(fusion, height, width, precision, int(steps), int(warmup), loss)))
+        allocator_override = (f"tune_cpu_allocator={str(allocator == 'tuned').lower()}",)
+        print(json.dumps(run_child(fusion, height, width, precision, int(steps), int(warmup), loss,
+                                   overrides=allocator_override)))
         return
     if args.steps < 1 or args.warmup < 1:
         parser.error("--steps and --warmup must be >= 1")

@@ -26,7 +26,8 @@ tags: []
 seed: 0
 # Keep freed CPU memory in the process (glibc, fusionvo.models.tune_cpu_allocator(heap_only=True)):
 # the big activations and loss tensors of every step are then not page-faulted in afresh. At 192x640
-# on the 2-core CPU a training step takes 0.70x the time; the resident memory stays at its peak.
+# on the 2-core CPU an mlf training step takes 0.83-0.88x the time (benchmarks/train_throughput.py
+# --allocator both); the resident memory stays at its peak.
 tune_cpu_allocator: true
 # Resume a run exactly (weights, optimiser, scheduler, loop position, RNG): a path to a Lightning
 # checkpoint, e.g. <run_dir>/checkpoints/last.ckpt.

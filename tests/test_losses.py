@@ -204,7 +204,7 @@ def test_ssim_with_reused_target_statistics_matches_the_five_statistic_formula()
     # one reference serves several predictions; a mismatched one is refused by shape
     ref = SSIMReference.of(y.detach())
     assert torch.allclose(photometric_error(x, ref), photometric_error(x, y), atol=1e-12)
-    with pytest.raises(ValueError, match=r"reference image \(2, 3, 9, 11\)"):
+    with pytest.raises(ValueError, match=r"reference image has \(2, 3, 9, 11\)"):
         ssim(x[:1], ref)
 
 

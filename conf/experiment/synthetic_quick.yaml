@@ -26,8 +26,9 @@ fusion:
 trainer:
   max_epochs: -1
   # A step budget, so a run's result does not depend on how busy the machine is (fixed seed: the
-  # same numbers on any idle or busy CPU of this kind): 9-13.5 min on the idle 2-core CPU. Test t_rel
-  # depends on it: the same trajectory tests at 23.0 % after 637 steps, 18.9 % after 682 (runs G5, G4).
+  # same numbers on any idle or busy CPU of this kind): 9-15.6 min on the idle 2-core CPU (runs G7,
+  # G8). Test t_rel depends on it: the same trajectory tests at 23.0 % after 637 steps, 18.9 % after
+  # 682 (runs G5, G4).
   max_steps: 700
   max_time: "00:00:16:00"     # DD:HH:MM:SS; a guard only: whichever of max_steps / max_time comes first
   check_val_every_n_epoch: null

@@ -129,7 +129,7 @@ def ssim(x: torch.Tensor, y: torch.Tensor | SSIMReference) -> torch.Tensor:
     """
     ref = y if isinstance(y, SSIMReference) else SSIMReference.of(y)
     if tuple(ref.image.shape) != tuple(x.shape):
-        raise ValueError(f"ssim: x has shape {tuple(x.shape)} but the reference image {tuple(ref.image.shape)}")
+        raise ValueError(f"ssim: x has shape {tuple(x.shape)} but the reference image has {tuple(ref.image.shape)}")
     # One pad + 3x3 mean for the three statistics that involve x.
     stats = torch.cat([x, x * x, x * ref.image], dim=1)
     mu_x, xx, xy = box_mean3x3(F.pad(stats, (1, 1, 1, 1), mode="reflect")).chunk(3, dim=1)
