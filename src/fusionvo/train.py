@@ -362,9 +362,7 @@ def _finish_loggers(trainer: Any) -> None:
     for logger in trainer.loggers:
         logger.finalize("success")
         if isinstance(logger, WandbLogger):
-            import wandb
-
-            wandb.finish()
+            _close_wandb(exit_code=0)
 
 
 def print_results(payload: dict[str, Any]) -> None:
@@ -423,11 +421,20 @@ def _root_cause(err: BaseException) -> BaseException:
     return err
 
 
-def _close_wandb() -> None:
-    """End a wandb run a failed job left open (the next job of a multirun starts its own)."""
+def _close_wandb(exit_code: int = 1) -> None:
+    """End the open wandb run and wait until its record is on disk.
+
+    ``wandb.finish`` returns once the wandb service has acknowledged the run's exit, but the service
+    process may still hold the offline ``run-*.wandb`` record unwritten (seen: only its 7-byte header
+    when the job returned). ``wandb.teardown`` shuts the service down and waits for it, so the record is
+    complete when a job ends; the next job of a multirun starts a service of its own.
+    """
     wandb = sys.modules.get("wandb")
-    if wandb is not None and getattr(wandb, "run", None) is not None:
-        wandb.finish(exit_code=1)
+    if wandb is None:
+        return
+    if getattr(wandb, "run", None) is not None:
+        wandb.finish(exit_code=exit_code)
+    wandb.teardown()
 
 
 def run(cfg: DictConfig) -> float:
