@@ -15,6 +15,7 @@ defaults:
   - callbacks: default
   - paths: default
   - hydra: default
+  - variant: null
   - experiment: null
   - hparams_search: null
 
@@ -22,6 +23,8 @@ task_name: train
 # Name of the study this run belongs to: the wandb group and the "experiment" field of metrics.json.
 experiment_name: default
 tags: []
+# The row this run is in a study's report (conf/variant/ sets it, e.g. "mlf exchange=none").
+variant_name: ${fusion.name}
 
 seed: 0
 # Keep freed CPU memory in the process (glibc, fusionvo.models.tune_cpu_allocator(heap_only=True)):

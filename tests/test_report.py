@@ -163,7 +163,8 @@ def test_best_cells_match_paper_bold(study_dir: Path) -> None:
     depth_line = next(line for line in markdown.splitlines() if line.startswith("| depth |"))
     assert "**6.04 ± 0.28**" in depth_line  # d = 0.2 for depth -> std 0.2828
     mlf_line = next(line for line in markdown.splitlines() if line.startswith("| mlf |"))
-    assert mlf_line.count("**") == 2 * 7  # bold in 7 of the 9 columns
+    # bold in 7 of the paper's 9 columns, and in both average RPE columns (every job ties there)
+    assert mlf_line.count("**") == 2 * (7 + 2)
     assert "**8.61 ± 0.85**" in mlf_line
     assert "| straight (baseline) | — | 40.00 |" in markdown
     assert "| mlf (seed=2) [job 12] | 0 | — |" in markdown

@@ -25,6 +25,10 @@ num_scales: 4
 # 23k frames at 192x640 are ~8 GiB as uint8: off by default for KITTI
 cache_images: false
 load_depth: true
+# also put the true depth of the three frames into training snippets (fusion.depth_source=ground_truth)
+train_depth: false
+# training snippets (t-s, t, t+s): s frames between target and sources (1: consecutive frames)
+frame_stride: 1
 seed: ${oc.select:seed,null}
 pin_memory: null  # null = pin when CUDA is available
 synthetic: null

@@ -30,5 +30,9 @@ num_scales: 4
 # decode + resize every frame once into memory (uint8; see the log line for the size)
 cache_images: true
 load_depth: true
+# also put the true depth of the three frames into training snippets (fusion.depth_source=ground_truth)
+train_depth: false
+# training snippets (t-s, t, t+s): s frames between target and sources (1: consecutive frames)
+frame_stride: 1
 seed: ${oc.select:seed,null}
 pin_memory: null  # null = pin when CUDA is available

@@ -19,4 +19,5 @@ hydra:
   mode: MULTIRUN
   sweeper:
     params:
-      fusion: rgb,depth,early,late,middle,mlf
+      # the paper's six, the mlf net without channel exchange, and two oracle rows fed the true depth
+      variant: rgb,depth,early,late,middle,mlf,mlf_exchange_none,mlf_gt_depth,early_gt_depth

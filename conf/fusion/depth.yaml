@@ -1,6 +1,9 @@
 # Depth only: one ResNet-18 on the predicted disparity pair (the paper's "Depth" row).
 name: depth
 lambda_reg: 0.0
+# what the depth stream sees: predicted (the depth net's disparity) or ground_truth (the data's true
+# depth as the same normalised disparity: the oracle bound; needs data.train_depth=true)
+depth_source: predicted
 pose_net:
   _target_: fusionvo.models.build_pose_net
   name: ${fusion.name}

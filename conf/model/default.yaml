@@ -28,6 +28,13 @@ scheduler_interval: epoch
 detach_pose_disp: false
 # The pose net's learning rate = optimizer.lr × this (1: one learning rate for both nets, the paper).
 pose_lr_scale: 1.0
+# mlf: the γ of the channel-exchange batch norms learn at optimizer.lr × this (their own param group);
+# null: as the rest of the pose net (the paper). Adam moves a weight ~lr per step, so a short run
+# needs it for any γ to reach the exchange threshold (experiment=synthetic_quick sets it).
+exchange_lr_scale: null
+# Start the depth net from this checkpoint's depth weights (a Lightning or fusionvo checkpoint,
+# e.g. the study's cached experiment=depth_pretrain run); null: a fresh depth net.
+depth_init: null
 # Conv weights and activations in channels-last layout (oneDNN's and the tensor cores' native one):
 # the same numbers, a faster step (0.83x the step time at 64x192 bf16-mixed on the 2-core CPU).
 channels_last: true

@@ -162,3 +162,25 @@ def load_model_checkpoint(
         own = {k[len(prefix) :]: v for k, v in state.items() if k.startswith(prefix)}
         load_state_strict(net, own, f"{path} ({prefix[:-1]})")
     return depth_net.eval(), pose_net.eval(), dict(meta)
+
+
+def load_depth_init(depth_net: nn.Module, path: str | Path) -> Path:
+    """Start ``depth_net`` from the depth weights of a fusionvo or Lightning checkpoint (``model.depth_init``).
+
+    The evaluated weights are taken: the EMA average of a full training checkpoint when it has one,
+    else its ``state_dict``. Every ``depth_net.*`` key must match ``depth_net`` (one error naming the
+    first missing, unexpected or mis-shaped key); the pose net's keys are ignored.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"model.depth_init={str(path)!r}: no such checkpoint file")
+    checkpoint = _read(path, "cpu")
+    if not isinstance(checkpoint, dict) or not isinstance(checkpoint.get("state_dict"), Mapping):
+        raise ValueError(f"model.depth_init={str(path)!r}: not a checkpoint with a 'state_dict' entry")
+    state = {**checkpoint["state_dict"], **(checkpoint.get(EMA_KEY) or {}).get("average", {})}
+    prefix = NET_PREFIXES[0]
+    own = {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
+    if not own:
+        raise ValueError(f"model.depth_init={str(path)!r}: the checkpoint holds no '{prefix}*' weights")
+    load_state_strict(depth_net, own, f"model.depth_init={str(path)!r}")
+    return path

@@ -255,3 +255,21 @@ def disp_to_depth(
     min_disp, max_disp = 1.0 / max_depth, 1.0 / min_depth
     scaled_disp = min_disp + (max_disp - min_disp) * disp
     return scaled_disp, 1.0 / scaled_disp
+
+
+def depth_to_disp(depth: torch.Tensor, min_depth: float = 0.1, max_depth: float = 100.0) -> torch.Tensor:
+    """Metric depth → the depth net's sigmoid disparity in ``[0, 1]`` (the inverse of :func:`disp_to_depth`).
+
+    Depth is clamped to ``[min_depth, max_depth]``; invalid pixels (``depth <= 0``, e.g. sky) become 0,
+    i.e. ``max_depth``, what the depth net outputs for the far range.
+
+    Args:
+        depth: ``(..., H, W)`` metres, 0 = invalid.
+    """
+    if not 0 < min_depth < max_depth:
+        raise ValueError(f"need 0 < min_depth < max_depth, got min_depth={min_depth}, max_depth={max_depth}")
+    min_disp, max_disp = 1.0 / max_depth, 1.0 / min_depth
+    valid = depth > 0
+    scaled = 1.0 / depth.clamp(min=min_depth, max=max_depth)
+    disp = (scaled - min_disp) / (max_disp - min_disp)
+    return torch.where(valid, disp, torch.zeros_like(disp))

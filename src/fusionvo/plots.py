@@ -4,6 +4,8 @@
 - :func:`plot_segment_errors`: t_rel and r_rel against sub-sequence length.
 - :func:`plot_rpe_along_sequence`: relative translation error of consecutive frames along the
   sequence (paper Fig. 3).
+- :func:`plot_gamma_histograms`: the BN scaling factors γ of every channel-exchange layer per stream,
+  with the exchange threshold (the paper's analysis of γ).
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-__all__ = ["plot_rpe_along_sequence", "plot_segment_errors", "plot_trajectories"]
+__all__ = ["plot_gamma_histograms", "plot_rpe_along_sequence", "plot_segment_errors", "plot_trajectories"]
 
 _DPI = 110
 
@@ -109,4 +111,35 @@ def plot_rpe_along_sequence(
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def plot_gamma_histograms(gammas: Mapping[str, np.ndarray], threshold: float, path: str | Path) -> Path:
+    """One panel per channel-exchange layer: histograms of ``|γ|`` of both streams and the threshold.
+
+    Args:
+        gammas: ``{layer: (2, C) γ}`` (stream 0 = RGB, stream 1 = depth; tensors or arrays).
+        threshold: the exchange threshold on ``|γ|`` (a dashed line; channels left of it are exchanged
+            where the mode allows).
+        path: output PNG.
+    """
+    if not gammas:
+        raise ValueError("plot_gamma_histograms: no channel-exchange layers given")
+    values = {name: np.abs(np.asarray(g, dtype=np.float64)) for name, g in gammas.items()}
+    top = max(float(v.max()) for v in values.values())
+    bins = np.linspace(0.0, max(top, 2 * threshold) * 1.02, 41)
+    cols = 4
+    rows = -(-len(values) // cols)
+    fig = Figure(figsize=(3.2 * cols, 2.3 * rows))
+    for index, (name, gamma) in enumerate(values.items()):
+        ax = fig.add_subplot(rows, cols, index + 1)
+        for stream, (label, color) in enumerate((("rgb", "tab:red"), ("depth", "tab:blue"))):
+            exchanged = int((gamma[stream] < threshold).sum())
+            ax.hist(gamma[stream], bins=bins, alpha=0.55, color=color, label=f"{label} ({exchanged}<thr)")
+        ax.axvline(threshold, color="k", linestyle="--", linewidth=0.8)
+        ax.set_title(name, fontsize=8)
+        ax.tick_params(labelsize=6)
+        ax.legend(fontsize=6)
+    fig.suptitle(f"|γ| of the channel-exchange batch norms (threshold {threshold:g})", fontsize=9)
+    fig.tight_layout()
     return _save(fig, path)

@@ -31,12 +31,18 @@ METRICS: tuple[tuple[str, str], ...] = (
     ("t_rel", "t_rel (%)"),
     ("r_rel", "r_rel (deg/100m)"),
 )
+# metrics shown for the average only (per-frame errors, where straight motion is the bar to beat)
+AVERAGE_ONLY_METRICS: tuple[tuple[str, str], ...] = (("rpe_trans", "RPE t (m)"), ("rpe_rot", "RPE r (deg)"))
+# per-run values from metrics.json: the test depth error and the channel exchange (mlf)
+RUN = "run"
+RUN_METRICS: tuple[tuple[str, str], ...] = (("abs_rel", "depth abs_rel"), ("exchanged", "exchanged %"))
+NOT_RANKED = frozenset({"exchanged"})  # no "lower is better" for these
 AVERAGE = "average"
 BASELINE_LABEL = "straight (baseline)"
 # Config locations that may name the pose-net variant, tried in order after metrics.json "fusion".
 FUSION_CONFIG_KEYS: tuple[str, ...] = ("fusion.name", "model.pose_net.name", "pose_net.name", "fusion")
 # Override keys that select the variant or the seed: they never become part of a row label.
-FUSION_OVERRIDE_KEYS = frozenset({"fusion", "fusion.name", "model.pose_net.name", "pose_net.name"})
+FUSION_OVERRIDE_KEYS = frozenset({"fusion", "fusion.name", "model.pose_net.name", "pose_net.name", "variant"})
 
 
 @dataclass
@@ -58,6 +64,8 @@ class JobRun:
     baseline: dict[str, dict[str, float]] = field(default_factory=dict)
     config: DictConfig | None = None
     launch_dir: Path | None = None  # where training was started (hydra.runtime.cwd): base of relative paths
+    run_values: dict[str, float] = field(default_factory=dict)  # RUN_METRICS of this job
+    depth_init: str | None = None  # the checkpoint the depth net started from
 
     def trajectory_path(self, seq: str) -> Path:
         """Predicted camera-to-world trajectory of test sequence ``seq`` (KITTI format)."""
@@ -108,7 +116,9 @@ class Column:
 
     @property
     def title(self) -> str:
-        title = dict(METRICS)[self.metric]
+        if self.seq == RUN:
+            return dict(RUN_METRICS)[self.metric]
+        title = dict(METRICS + AVERAGE_ONLY_METRICS)[self.metric]
         return f"{'Avg.' if self.seq == AVERAGE else self.seq} {title}"
 
 
@@ -161,9 +171,10 @@ def _select(config: DictConfig | None, key: str) -> Any:
 
 
 def _fusion_of(metrics: dict[str, Any], config: DictConfig | None, overrides: dict[str, str]) -> str:
-    """The job's fusion variant: metrics.json, then the composed config, then the overrides."""
-    if isinstance(metrics.get("fusion"), str):
-        return metrics["fusion"]
+    """The job's study row: metrics.json's variant (conf/variant/) or fusion, then the config, then the overrides."""
+    for key in ("variant", "fusion"):
+        if isinstance(metrics.get(key), str):
+            return metrics[key]
     for key in FUSION_CONFIG_KEYS:
         value = _select(config, key)
         if isinstance(value, str):
@@ -247,7 +258,17 @@ def read_job(job_dir: Path) -> JobRun:
                 error = f"status {recorded!r}: {error}"
         elif not [seq for seq in test if seq != AVERAGE]:
             status, error = "failed", "metrics.json has status 'ok' but no per-sequence 'test' results"
+    run_values: dict[str, float] = {}
+    if status == "ok":
+        depth = metrics.get("test_depth")
+        if isinstance(depth, dict) and isinstance(depth.get("abs_rel"), int | float):
+            run_values["abs_rel"] = float(depth["abs_rel"])
+        exchange = metrics.get("exchange")
+        if isinstance(exchange, dict) and isinstance(exchange.get("mean_exchangeable"), int | float):
+            run_values["exchanged"] = 100.0 * float(exchange["mean_exchangeable"])
     return JobRun(
+        run_values=run_values,
+        depth_init=metrics.get("depth_init") if isinstance(metrics.get("depth_init"), str) else None,
         job_dir=job_dir,
         job=job_dir.name,
         status=status,
@@ -363,6 +384,8 @@ def build_table(runs: Sequence[JobRun]) -> ReportTable:
     ok_runs = [r for r in runs if r.status == "ok"]
     sequences = sorted({seq for r in ok_runs for seq in r.test if seq != AVERAGE})
     columns = [Column(seq, m) for seq in [*sequences, AVERAGE] for m, _ in METRICS]
+    columns += [Column(AVERAGE, m) for m, _ in AVERAGE_ONLY_METRICS]
+    columns += [Column(RUN, m) for m, _ in RUN_METRICS if any(m in r.run_values for r in ok_runs)]
     swept = _swept_keys(runs)
     notes: list[str] = []
 
@@ -389,7 +412,7 @@ def build_table(runs: Sequence[JobRun]) -> ReportTable:
                 params=params_dict,
                 runs=members,
                 status="ok",
-                cells=_aggregate([r.test for r in members], sequences, columns),
+                cells=_aggregate([{**r.test, RUN: r.run_values} for r in members], sequences, columns),
             )
         )
         partial = [c.title for c in columns if c.key in rows[-1].cells and rows[-1].cells[c.key].n < len(members)]
@@ -398,6 +421,8 @@ def build_table(runs: Sequence[JobRun]) -> ReportTable:
 
     best: dict[str, set[int]] = {}
     for column in columns:
+        if column.metric in NOT_RANKED:
+            continue
         means = {i: row.cells[column.key].mean for i, row in enumerate(rows) if column.key in row.cells}
         finite = {i: m for i, m in means.items() if math.isfinite(m)}
         if finite:
@@ -614,6 +639,13 @@ def plot_trajectories(
 # --------------------------------------------------------------------------- report
 
 
+def _depth_start_line(table: ReportTable) -> str:
+    """Which depth-net start the variants used (``model.depth_init``)."""
+    starts = sorted({run.depth_init or "none (fresh depth net)" for row in table.rows if row.kind == "variant"
+                     for run in row.runs})
+    return f"Depth start (model.depth_init): {'; '.join(starts) if starts else 'n/a'}.\n"
+
+
 def write_report(
     table: ReportTable,
     out_dir: str | Path,
@@ -630,7 +662,10 @@ def write_report(
         "Rows: pose-net variants (paper order), the constant straight-motion baseline, failed jobs. "
         "Cells: mean ± std over seeds (std with ddof=1; a single value when n = 1). "
         "Bold: lowest mean of the column among the variants. RMSE = ATE RMSE (m), t_rel in %, "
-        "r_rel in deg/100 m.\n",
+        "r_rel in deg/100 m, RPE per frame pair (m, deg); depth abs_rel of the depth net (median-scaled); "
+        "exchanged % = exchanged share of the exchangeable channels, mean over CE layers and streams "
+        "(mlf only).\n",
+        _depth_start_line(table),
         to_markdown(table, decimals),
     ]
     if table.notes:

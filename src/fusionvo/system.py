@@ -22,12 +22,12 @@ import torch
 from torch import nn
 
 from fusionvo import plots
-from fusionvo.checkpoint import EMA_KEY
+from fusionvo.checkpoint import EMA_KEY, load_depth_init
 from fusionvo.ema import WeightEMA
-from fusionvo.geometry import disp_to_depth, invert_transform, pose_vec_to_mat
+from fusionvo.geometry import depth_to_disp, disp_to_depth, invert_transform, pose_vec_to_mat
 from fusionvo.losses import LossOutput, SelfSupervisedLoss
 from fusionvo.metrics import DepthMetric, OdometryMetric
-from fusionvo.models import packed
+from fusionvo.models import exchange_summary, packed
 from fusionvo.trajectory import invert_affine, save_kitti_poses
 from fusionvo.utils.media import colorize_disparity, log_images, to_uint8_image
 
@@ -37,6 +37,7 @@ OptimizerFactory = Callable[[Iterable[nn.Parameter]], torch.optim.Optimizer]
 SchedulerFactory = Callable[[torch.optim.Optimizer], Any]
 
 ODOMETRY_KEYS = ("t_rel", "r_rel", "ate_rmse", "rpe_trans", "rpe_rot")
+DEPTH_SOURCES = ("predicted", "ground_truth")
 
 
 class FusionVOSystem(pl.LightningModule):
@@ -52,6 +53,15 @@ class FusionVOSystem(pl.LightningModule):
         detach_pose_disp: feed the pose net detached disparities (the paper does not).
         pose_lr_scale: the pose net's learning rate is the optimiser's times this (its own param group;
             the scheduler scales both groups alike). 1 = one learning rate, as the paper.
+        exchange_lr_scale: the γ of the pose net's channel-exchange batch norms learn at the optimiser's
+            rate times this (a third param group); None: as the rest of the pose net. Adam moves a
+            weight by about its learning rate per step, so in a few hundred steps at 3e-4 no γ can
+            fall from 1 to the 0.02 threshold; this lets the regulariser act within a short budget.
+        depth_source: what the pose net's depth stream gets: ``predicted`` (the depth net's
+            disparity) or ``ground_truth`` (the data's true depth as the same normalised disparity,
+            :func:`fusionvo.geometry.depth_to_disp`; needs ``data.train_depth=true``), the oracle bound.
+        depth_init: a checkpoint whose depth-net weights start the depth net (a shared pretrained
+            start; :func:`fusionvo.checkpoint.load_depth_init`); None: a fresh depth net.
         ema_decay: validate, select and test an exponential moving average of the nets' weights with
             this decay (:class:`fusionvo.ema.WeightEMA`); None: the weights as trained.
         select_on: the validation average (one of ``ODOMETRY_KEYS``, lower is better) that ``best_val``
@@ -79,6 +89,9 @@ class FusionVOSystem(pl.LightningModule):
         scheduler_interval: str = "epoch",
         detach_pose_disp: bool = False,
         pose_lr_scale: float = 1.0,
+        exchange_lr_scale: float | None = None,
+        depth_source: str = "predicted",
+        depth_init: str | Path | None = None,
         channels_last: bool = False,
         ema_decay: float | None = None,
         select_on: str = "t_rel",
@@ -101,6 +114,12 @@ class FusionVOSystem(pl.LightningModule):
             raise ValueError(f"model.select_on must be one of {ODOMETRY_KEYS}, got {select_on!r}")
         if not pose_lr_scale > 0:
             raise ValueError(f"model.pose_lr_scale must be > 0, got {pose_lr_scale!r}")
+        if exchange_lr_scale is not None and not exchange_lr_scale > 0:
+            raise ValueError(f"model.exchange_lr_scale must be > 0 or null, got {exchange_lr_scale!r}")
+        if depth_source not in DEPTH_SOURCES:
+            raise ValueError(f"fusion.depth_source must be one of {DEPTH_SOURCES}, got {depth_source!r}")
+        if depth_init is not None:
+            load_depth_init(depth_net, depth_init)
         self.save_hyperparameters(ignore=["depth_net", "pose_net", "loss", "optimizer", "scheduler", "run_dir"])
         if channels_last:  # in place: the Parameter objects stay, so optimisers and checkpoints are unaffected
             depth_net.to(memory_format=torch.channels_last)
@@ -121,6 +140,7 @@ class FusionVOSystem(pl.LightningModule):
         self.last_step_skipped: bool | None = None  # read by fusionvo.callbacks.NonFiniteLossGuard
         self.test_results: dict[str, dict[str, float]] | None = None
         self.test_depth_results: dict[str, float] | None = None
+        self.test_exchange: dict[str, Any] | None = None  # channel exchange of the tested weights
         self.ema: WeightEMA | None = None  # built at the first optimiser step (on the final device)
         self._ema_to_load: dict[str, Any] | None = None  # from a resumed checkpoint
 
@@ -178,6 +198,39 @@ class FusionVOSystem(pl.LightningModule):
         transforms = pose_vec_to_mat(vec.float(), self.rotation)
         return list(transforms.chunk(num_sources))
 
+    def snippet_poses(self, batch: dict[str, Any], disp: torch.Tensor) -> list[torch.Tensor]:
+        """``[T_t→t−1, T_t→t+1]`` of a training snippet (one pose-net call).
+
+        Args:
+            batch: a training batch (``frames_aug`` ``(B, 3, 3, H, W)``; ``depth_gt`` with ground-truth depth).
+            disp: the depth net's scale-0 disparities ``(B, 3, 1, H, W)``; replaced by the true
+                disparity when ``depth_source`` is ``ground_truth``.
+        """
+        frames = batch["frames_aug"]
+        if self.hparams.depth_source == "ground_truth":
+            disp = self.ground_truth_disparity(batch, "depth_gt")
+        elif self.hparams.detach_pose_disp:
+            disp = disp.detach()
+        return self.predict_poses(
+            frames[:, 1], [frames[:, 0], frames[:, 2]], disp[:, 1], [disp[:, 0], disp[:, 2]],
+            source_is_previous=[True, False],
+        )
+
+    def ground_truth_disparity(self, batch: dict[str, Any], *keys: str) -> torch.Tensor:
+        """The batch's true depth as the depth net's sigmoid disparity, ``(B, F, 1, H, W)``.
+
+        ``keys``: one key of a ``(B, F, 1, H, W)`` entry (training snippets) or one ``(B, 1, H, W)``
+        key per frame (evaluation pairs: ``depth_gt``, ``depth_gt_next``).
+        """
+        missing = [key for key in keys if batch.get(key) is None]
+        if missing:
+            raise ValueError(
+                f"fusion.depth_source=ground_truth: the batch has no {missing[0]!r} (the data needs depth/ "
+                f"maps, data.load_depth=true and data.train_depth=true)"
+            )
+        depth = batch[keys[0]] if len(keys) == 1 else torch.stack([batch[k] for k in keys], dim=1)
+        return depth_to_disp(depth.float(), self.hparams.min_depth, self.hparams.max_depth)
+
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
         """Relative motion ``M_t = T_t→t+1^-1`` ``(B, 4, 4)`` of pairs ``frames (B, 2, 3, H, W)``."""
         disps = self.predict_disparities(frames)[0]
@@ -190,11 +243,7 @@ class FusionVOSystem(pl.LightningModule):
         frames, frames_aug = batch["frames"], batch["frames_aug"]  # (B, 3, 3, H, W): t−1, t, t+1
         b = frames.shape[0]
         disps = self.predict_disparities(frames_aug)
-        pose_disp = disps[0].detach() if self.hparams.detach_pose_disp else disps[0]
-        poses = self.predict_poses(
-            frames_aug[:, 1], [frames_aug[:, 0], frames_aug[:, 2]], pose_disp[:, 1], [pose_disp[:, 0], pose_disp[:, 2]],
-            source_is_previous=[True, False],
-        )
+        poses = self.snippet_poses(batch, disps[0])
         pyramid = batch.get("pyramid")
         out: LossOutput = self.loss(
             target=frames[:, 1],
@@ -274,13 +323,19 @@ class FusionVOSystem(pl.LightningModule):
         return {"loss": zero, "skipped": True}
 
     def configure_optimizers(self) -> Any:
-        if self.hparams.pose_lr_scale == 1.0:
+        exchange_gammas = self.pose_net.exchange_bn_weights() if self.hparams.exchange_lr_scale is not None else []
+        if self.hparams.pose_lr_scale == 1.0 and not exchange_gammas:
             optimizer = self.optimizer_factory(self.parameters())
-        else:  # the factory's lr for the depth net; the pose net's group gets its own, scaled
+        else:  # the factory's lr for the depth net; the pose net (and its CE γ) get their own, scaled
+            gamma_ids = {id(p) for p in exchange_gammas}
+            pose = [p for p in self.pose_net.parameters() if id(p) not in gamma_ids]
             pose_ids = {id(p) for p in self.pose_net.parameters()}
-            other_params = [p for p in self.parameters() if id(p) not in pose_ids]
-            optimizer = self.optimizer_factory([{"params": other_params}, {"params": self.pose_net.parameters()}])
+            other = [p for p in self.parameters() if id(p) not in pose_ids]
+            groups = [{"params": other}, {"params": pose}] + ([{"params": exchange_gammas}] if exchange_gammas else [])
+            optimizer = self.optimizer_factory(groups)
             optimizer.param_groups[1]["lr"] *= self.hparams.pose_lr_scale
+            if exchange_gammas:
+                optimizer.param_groups[2]["lr"] *= self.hparams.exchange_lr_scale
         if self.scheduler_factory is None:
             return optimizer
         scheduler = self.scheduler_factory(optimizer)
@@ -295,6 +350,11 @@ class FusionVOSystem(pl.LightningModule):
         datamodule = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
         if datamodule is None:
             return
+        if stage == "fit" and self.hparams.depth_source == "ground_truth" and not getattr(datamodule, "train_depth", False):
+            raise ValueError(
+                "fusion.depth_source=ground_truth needs the true depth in training batches: set data.train_depth=true "
+                "(and use data with depth/ maps)"
+            )
         if stage in ("fit", "validate") and datamodule.sequences("val"):
             self.val_odometry = self._odometry_metric(datamodule, "val")
             self.val_depth = DepthMetric(max_depth=80.0).to(self.device)
@@ -348,7 +408,10 @@ class FusionVOSystem(pl.LightningModule):
     def _eval_step(self, batch: dict[str, Any], odometry: OdometryMetric | None, depth: DepthMetric | None) -> Any:
         frames = batch["frames"]  # (B, 2, 3, H, W): t, t+1
         disp = self.pair_disparities(batch)
-        (T,) = self.predict_poses(frames[:, 0], [frames[:, 1]], disp[:, 0], [disp[:, 1]])
+        pose_disp = disp
+        if self.hparams.depth_source == "ground_truth":
+            pose_disp = self.ground_truth_disparity(batch, "depth_gt", "depth_gt_next")
+        (T,) = self.predict_poses(frames[:, 0], [frames[:, 1]], pose_disp[:, 0], [pose_disp[:, 1]])
         if odometry is not None:
             odometry.update(batch["seq_id"], batch["index"], invert_transform(T))
         if depth is not None and batch.get("depth_gt") is not None:
@@ -400,6 +463,9 @@ class FusionVOSystem(pl.LightningModule):
         self.test_results = results
         self._log_odometry("test", results)
         self.test_depth_results = self._log_depth("test", self.test_depth)
+        self.test_exchange = exchange_summary(self.pose_net.exchange_counts())
+        if self.test_exchange is not None:
+            self.log("test/exchange_mean", float(self.test_exchange["mean_exchangeable"]), sync_dist=True)
         if self.run_dir is not None and self.trainer.is_global_zero:
             self._write_test_outputs(self.test_odometry)
         self.test_odometry.reset()
@@ -452,11 +518,12 @@ class FusionVOSystem(pl.LightningModule):
         )
 
     def _log_exchange_fractions(self) -> None:
-        if self.hparams.fusion != "mlf" or not hasattr(self.pose_net, "exchange_fractions"):
+        summary = exchange_summary(self.pose_net.exchange_counts())
+        if summary is None:
             return
-        fractions = self.pose_net.exchange_fractions()
-        if fractions:
-            self.log_dict({f"exchange/{name}": float(v) for name, v in fractions.items()})
+        values = {f"exchange/{name}": layer["exchanged"] / layer["channels"] for name, layer in summary["layers"].items()}
+        values["exchange/mean_exchangeable"] = summary["mean_exchangeable"]
+        self.log_dict({k: float(v) for k, v in values.items()})
 
     def _log_trajectory_plots(self, split: str, metric: OdometryMetric) -> None:
         if self._trainer is None or not self.trainer.is_global_zero or not self.trainer.loggers:
@@ -487,6 +554,9 @@ class FusionVOSystem(pl.LightningModule):
                                           title=f"Sequence {seq}")
             plots.plot_rpe_along_sequence({name: (result.rpe_frame_ids, result.rpe_trans_per_frame)},
                                           plot_dir / f"rpe_{seq}.png", title=f"Sequence {seq}")
+        gammas = self.pose_net.exchange_gammas()
+        if gammas:
+            plots.plot_gamma_histograms(gammas, float(self.pose_net.threshold), plot_dir / "gamma_histograms.png")
 
     # ---------------------------------------------------------- checkpoints
 

@@ -34,7 +34,7 @@ log = logging.getLogger("fusionvo.train")
 
 CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
 # config groups of conf/ whose options are files (checked before Hydra composes, see check_overrides)
-OPTION_GROUPS = ("data", "fusion", "model", "trainer", "logger", "callbacks", "paths", "experiment",
+OPTION_GROUPS = ("data", "fusion", "model", "trainer", "logger", "callbacks", "paths", "variant", "experiment",
                  "hparams_search", "hydra/launcher")
 PLUGIN_OPTIONS = {"hydra/launcher": {"basic", "submitit_local", "submitit_slurm"}}
 
@@ -123,6 +123,17 @@ def validate_config(cfg: DictConfig) -> None:
                 f"trainer.limit_{split}_batches={limit!r}: odometry needs every pair of a sequence; "
                 f"leave it unset (or 0 to switch validation off)"
             )
+    depth_source = cfg.fusion.get("depth_source", "predicted")
+    if depth_source not in ("predicted", "ground_truth"):
+        raise ConfigError(f"fusion.depth_source={depth_source!r}: expected 'predicted' or 'ground_truth'")
+    if depth_source == "ground_truth" and not cfg.data.get("train_depth", False):
+        raise ConfigError(
+            "fusion.depth_source=ground_truth feeds the pose net the true depth: set data.train_depth=true too "
+            "(the data needs depth/ maps)"
+        )
+    depth_init = cfg.model.get("depth_init")
+    if depth_init is not None and not Path(str(depth_init)).is_file():
+        raise ConfigError(f"model.depth_init={depth_init!r}: no such checkpoint file")
     ckpt_path = cfg.get("ckpt_path")
     if ckpt_path is not None and not Path(str(ckpt_path)).is_file():
         raise ConfigError(f"ckpt_path={ckpt_path!r}: no such checkpoint file")
@@ -200,6 +211,9 @@ def build_system(cfg: DictConfig, run_dir: str | Path | None = None):
         scheduler_interval=model.get("scheduler_interval", "epoch"),
         detach_pose_disp=bool(model.get("detach_pose_disp", False)),
         pose_lr_scale=float(model.get("pose_lr_scale", 1.0)),
+        exchange_lr_scale=None if model.get("exchange_lr_scale") is None else float(model.exchange_lr_scale),
+        depth_source=str(cfg.fusion.get("depth_source", "predicted")),
+        depth_init=model.get("depth_init"),
         channels_last=bool(model.get("channels_last", False)),
         ema_decay=None if model.get("ema_decay") is None else float(model.ema_decay),
         select_on=str(model.get("select_on", "t_rel")),
@@ -284,6 +298,7 @@ def _is_rank_zero() -> bool:
 def _summary_header(cfg: DictConfig) -> dict[str, Any]:
     return {
         "fusion": cfg.fusion.get("name") if cfg.get("fusion") else None,
+        "variant": cfg.get("variant_name"),
         "seed": cfg.get("seed"),
         "experiment": cfg.get("experiment_name"),
     }
@@ -337,12 +352,16 @@ def train(cfg: DictConfig) -> dict[str, Any]:
         "best_val": system.best_val,
         "train_seconds": train_seconds,
         "checkpoint": test_ckpt,
+        "depth_source": str(cfg.fusion.get("depth_source", "predicted")),
+        "depth_init": cfg.model.get("depth_init"),
+        "exchange": None,
     }
     if cfg.get("test", True):
         if test_ckpt is None:
             log.warning("no checkpoint was written (callbacks off?): testing the weights in memory")
         trainer.test(system, datamodule=datamodule, ckpt_path=test_ckpt)
         payload["test"] = system.test_results
+        payload["exchange"] = system.test_exchange
         if system.test_depth_results is not None:
             payload["test_depth"] = system.test_depth_results
         payload["baseline_straight"] = straight_motion_baseline(

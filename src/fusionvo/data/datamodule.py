@@ -138,6 +138,9 @@ class KittiOdometryDataModule(L.LightningDataModule):
         cache_images: decode and resize every frame once in ``setup()`` and keep them in memory
             (uint8, shared with forked workers) instead of decoding PNGs on every read.
         load_depth: put ``depth_gt`` in val/test batches when the split's sequences have depth.
+        train_depth: put ``depth_gt`` of the three frames in training snippets too (needed by
+            ``fusion.depth_source=ground_truth``; an error when a train sequence has no depth).
+        frame_stride: training snippets are (t−s, t, t+s) with ``s`` this (1: consecutive frames).
         seed: seed of the training order and augmentation; ``None`` follows
             ``seed_everything`` (``PL_GLOBAL_SEED``), else 0.
         pin_memory: DataLoader pinning; ``None`` pins when CUDA is available.
@@ -163,6 +166,8 @@ class KittiOdometryDataModule(L.LightningDataModule):
         pin_memory: bool | None = None,
         eval_batch_size: int | None = None,
         synthetic: Any = None,
+        train_depth: bool = False,
+        frame_stride: int = 1,
     ) -> None:
         super().__init__()
         for key, value in (("height", height), ("width", width)):
@@ -173,6 +178,8 @@ class KittiOdometryDataModule(L.LightningDataModule):
                 raise ValueError(f"data.{key}={value!r}: expected an integer >= 1")
         if not isinstance(num_workers, int) or num_workers < 0:
             raise ValueError(f"data.num_workers={num_workers!r}: expected an integer >= 0")
+        if not isinstance(frame_stride, int) or isinstance(frame_stride, bool) or frame_stride < 1:
+            raise ValueError(f"data.frame_stride={frame_stride!r}: expected an integer >= 1")
         if not isinstance(num_scales, int) or not 1 <= num_scales <= 6:  # H, W ÷ 32 allow 6 exact halvings
             raise ValueError(f"data.num_scales={num_scales!r}: expected an integer in 1..6")
         self.root = Path(root)
@@ -184,6 +191,8 @@ class KittiOdometryDataModule(L.LightningDataModule):
         self.num_scales = num_scales
         self.cache_images = cache_images
         self.load_depth = load_depth
+        self.train_depth = bool(train_depth)
+        self.frame_stride = frame_stride
         self.seed = seed
         self.pin_memory = torch.cuda.is_available() if pin_memory is None else pin_memory
         self.synthetic = _synthetic_config(synthetic)
@@ -280,14 +289,16 @@ class KittiOdometryDataModule(L.LightningDataModule):
             self._fill_caches(wanted)
 
     def _fill_caches(self, splits: Iterable[str]) -> None:
-        """Decode the splits' frames into memory (depth only for val/test, the only users of it)."""
+        """Decode the splits' frames into memory (depth for val/test, and for train with ``train_depth``)."""
         readers: dict[str, FrameReader] = {}
         with_depth: dict[str, bool] = {}
         for split in splits:
             for reader in self._load_split(split):
                 name = reader.sequence.name
                 readers[name] = reader
-                with_depth[name] = with_depth.get(name, False) or (self.load_depth and split != "train")
+                with_depth[name] = with_depth.get(name, False) or (
+                    self.train_depth if split == "train" else self.load_depth
+                )
         todo = [(r, with_depth[name], *r.cache_todo(with_depth[name])) for name, r in readers.items()]
         todo = [job for job in todo if job[2]]  # (reader, depth, frames, bytes)
         if not todo:
@@ -312,7 +323,8 @@ class KittiOdometryDataModule(L.LightningDataModule):
 
     # ------------------------------------------------------------------------------ dataloaders
     def train_dataset(self) -> SnippetDataset:
-        return SnippetDataset(self._load_split("train"), self.augment, self._resolved_seed())
+        return SnippetDataset(self._load_split("train"), self.augment, self._resolved_seed(),
+                              stride=self.frame_stride, with_depth=self.train_depth)
 
     def eval_dataset(self, split: str) -> PairDataset:
         readers = self._load_split(split)

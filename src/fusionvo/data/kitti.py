@@ -370,7 +370,12 @@ def _to_tensor(frames: np.ndarray) -> torch.Tensor:
 
 
 class SnippetDataset(Dataset):
-    """Training snippets (t−1, t, t+1) for every t with both neighbours, over several sequences.
+    """Training snippets (t−s, t, t+s) for every t with both neighbours, over several sequences.
+
+    ``stride`` is ``s`` (1: consecutive frames). A longer baseline gives the photometric loss more
+    than a pixel of flow near the image centre at small resolutions (~1 m per frame at 64×192).
+    ``with_depth`` adds ``depth_gt`` ``(3, 1, H, W)`` metres of the three frames (0 = invalid), flipped
+    with them (the ``depth_source=ground_truth`` oracle).
 
     ``dataset[i]`` and ``dataset[(i, epoch)]`` (what :class:`~fusionvo.data.datamodule.SnippetSampler`
     yields) give snippet ``i`` with the augmentation drawn for ``(seed, epoch, i)``; the colour
@@ -381,11 +386,24 @@ class SnippetDataset(Dataset):
     ``color_jitter`` (4,), ``jitter_order`` (4,) long.
     """
 
-    def __init__(self, readers: Sequence[FrameReader], augment: AugmentConfig | None = None, seed: int = 0) -> None:
+    def __init__(
+        self,
+        readers: Sequence[FrameReader],
+        augment: AugmentConfig | None = None,
+        seed: int = 0,
+        stride: int = 1,
+        with_depth: bool = False,
+    ) -> None:
+        if not isinstance(stride, int) or isinstance(stride, bool) or stride < 1:
+            raise ValueError(f"data.frame_stride={stride!r}: expected an integer >= 1")
         self.readers = list(readers)
         self.augment = augment if augment is not None else AugmentConfig(color_jitter=False, flip=False)
         self.seed = seed
-        self.items = [(r, t) for r, reader in enumerate(self.readers) for t in range(1, len(reader) - 1)]
+        self.stride = stride
+        self.with_depth = with_depth
+        if with_depth:
+            _require_depth(self.readers, "data.train_depth=true")
+        self.items = [(r, t) for r, reader in enumerate(self.readers) for t in range(stride, len(reader) - stride)]
 
     def __len__(self) -> int:
         return len(self.items)
@@ -395,12 +413,15 @@ class SnippetDataset(Dataset):
         r, t = self.items[index]
         reader = self.readers[r]
         aug = sample_augmentation(self.augment, self.seed, epoch, index)
-        frames = np.stack([reader.image(t + offset) for offset in (-1, 0, 1)])  # (3, H, W, 3) uint8
+        offsets = (-self.stride, 0, self.stride)
+        frames = np.stack([reader.image(t + offset) for offset in offsets])  # (3, H, W, 3) uint8
+        depth = np.stack([reader.depth(t + offset) for offset in offsets]) if self.with_depth else None
         K = reader.K
         if aug.flip:
             frames = frames[:, :, ::-1]
+            depth = depth[:, :, ::-1] if depth is not None else None
             K = flip_intrinsics(K, reader.size[1])
-        return {
+        item = {
             "frames": _to_tensor(frames),
             "K": torch.from_numpy(np.ascontiguousarray(K, dtype=np.float32)),
             "seq": reader.sequence.name,
@@ -410,22 +431,24 @@ class SnippetDataset(Dataset):
             "color_jitter": torch.tensor(aug.jitter, dtype=torch.float32),
             "jitter_order": torch.tensor(aug.order, dtype=torch.long),
         }
+        if depth is not None:
+            item["depth_gt"] = torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32))[:, None]
+        return item
 
 
 class PairDataset(Dataset):
     """Evaluation pairs (t, t+1) for t = 0 … N−2 of each sequence, in frame order.
 
     Item: ``frames`` (2, 3, H, W) float32, ``K`` (3, 3), ``seq``, ``seq_id``, ``index`` (t) and, with
-    ``with_depth``, ``depth_gt`` (1, H, W) metres of frame t (0 = invalid).
+    ``with_depth``, ``depth_gt`` (1, H, W) metres of frame t and ``depth_gt_next`` (1, H, W) of frame
+    t+1 (0 = invalid).
     """
 
     def __init__(self, readers: Sequence[FrameReader], with_depth: bool = False) -> None:
         self.readers = list(readers)
         self.with_depth = with_depth
         if with_depth:
-            missing = [reader.sequence.folder for reader in self.readers if not reader.has_depth]
-            if missing:
-                raise ValueError(f"with_depth=True but these sequences have no depth/ folder: {missing}")
+            _require_depth(self.readers, "with_depth=True")
         self.items = [(r, t) for r, reader in enumerate(self.readers) for t in range(len(reader) - 1)]
 
     def __len__(self) -> int:
@@ -443,4 +466,11 @@ class PairDataset(Dataset):
         }
         if self.with_depth:
             item["depth_gt"] = torch.from_numpy(np.array(reader.depth(t), dtype=np.float32))[None]
+            item["depth_gt_next"] = torch.from_numpy(np.array(reader.depth(t + 1), dtype=np.float32))[None]
         return item
+
+
+def _require_depth(readers: Sequence[FrameReader], what: str) -> None:
+    missing = [str(reader.sequence.folder) for reader in readers if not reader.has_depth]
+    if missing:
+        raise ValueError(f"{what} needs ground-truth depth, but these sequences have no depth/ folder: {missing}")

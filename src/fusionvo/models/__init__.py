@@ -16,7 +16,14 @@ from fusionvo.models.pose import (
     pose_net_kwargs,
 )
 from fusionvo.models.precision import module_precision, set_precision, tune_cpu_allocator
-from fusionvo.models.resnet import ChannelExchange, ExchangeSpec, ResNetTrunk, load_torchvision_resnet18
+from fusionvo.models.resnet import (
+    ChannelExchange,
+    ExchangeCount,
+    ExchangeSpec,
+    ResNetTrunk,
+    exchange_summary,
+    load_torchvision_resnet18,
+)
 
 __all__ = [
     "POSE_NETS",
@@ -25,6 +32,7 @@ __all__ = [
     "DepthOutput",
     "DepthPose",
     "EarlyFusionPose",
+    "ExchangeCount",
     "ExchangeSpec",
     "LateFusionPose",
     "MiddleFusionPose",
@@ -35,6 +43,7 @@ __all__ = [
     "RgbPose",
     "build_pose_net",
     "disp_to_depth",
+    "exchange_summary",
     "load_torchvision_resnet18",
     "module_precision",
     "pose_net_kwargs",

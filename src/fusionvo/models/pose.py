@@ -20,7 +20,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from fusionvo.geometry import invert_transform, mat_to_pose_vec, pose_vec_to_mat
-from fusionvo.models.resnet import FEATURE_CHANNELS, ExchangeSpec, ResNetTrunk
+from fusionvo.models.resnet import FEATURE_CHANNELS, STREAM_LABELS, ExchangeCount, ExchangeSpec, ResNetTrunk
 
 ROTATIONS = ("axisangle", "euler")
 DEPTH_CHANNELS = (1, 3)
@@ -207,7 +207,19 @@ class PoseNet(nn.Module):
         return []
 
     def exchange_fractions(self) -> dict[str, float]:
-        """Fraction of channels currently exchanged per BN layer and stream (nets with CE only)."""
+        """Fraction of ALL channels currently exchanged per BN layer and stream (nets with CE only)."""
+        return {f"{c.layer}/{c.stream}": c.exchanged / c.channels for c in self.exchange_counts()}
+
+    def exchange_counts(self) -> list[ExchangeCount]:
+        """Exchanged and exchangeable channels per BN layer with channel exchange and stream."""
+        return []
+
+    def exchange_bn_weights(self) -> list[nn.Parameter]:
+        """The γ of every BN layer with channel exchange, both streams (their own learning rate)."""
+        return []
+
+    def exchange_gammas(self) -> dict[str, torch.Tensor]:
+        """Per BN layer with channel exchange: its γ ``(2, C)`` (stream 0 = RGB) as fp32 copies."""
         return {}
 
 
@@ -351,6 +363,7 @@ class MultiLayerFusionPose(PoseNet):
         super().__init__(**common)
         if exchange not in EXCHANGE_CHOICES:
             raise ValueError(f"exchange must be one of {EXCHANGE_CHOICES}, got {exchange!r}")
+        self.threshold = float(threshold)
         spec = None if exchange == "none" else ExchangeSpec(threshold=threshold, mode=exchange)
         self.encoder = ResNetTrunk((3, 3), num_streams=2, exchange=spec, pretrained=common.get("pretrained"))
         self.regressor = PoseRegressor(self.feature_size)
@@ -371,13 +384,23 @@ class MultiLayerFusionPose(PoseNet):
                 scales.append(bn[stream].weight[span])
         return scales
 
-    def exchange_fractions(self) -> dict[str, float]:
-        fractions = {}
+    def exchange_counts(self) -> list[ExchangeCount]:
+        counts = []
         for name, exchange, bn in self.encoder.exchange_modules():
             mask = exchange.exchange_mask(bn.scales())
-            for stream, label in enumerate(("rgb", "depth")):
-                fractions[f"{name}.bn2/{label}"] = float(mask[stream].float().mean())
-        return fractions
+            for stream, label in enumerate(STREAM_LABELS):
+                counts.append(ExchangeCount(
+                    layer=f"{name}.bn2", stream=label, exchanged=int(mask[stream].sum()),
+                    exchangeable=int(exchange.allowed[stream].sum()), channels=int(mask.shape[1]),
+                ))
+        return counts
+
+    def exchange_bn_weights(self) -> list[nn.Parameter]:
+        return [norm.weight for _, _, bn in self.encoder.exchange_modules() for norm in bn]
+
+    def exchange_gammas(self) -> dict[str, torch.Tensor]:
+        return {f"{name}.bn2": bn.scales().detach().float().cpu().clone()
+                for name, _, bn in self.encoder.exchange_modules()}
 
 
 POSE_NETS: dict[str, type[PoseNet]] = {

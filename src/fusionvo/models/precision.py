@@ -22,7 +22,7 @@ ModuleT = TypeVar("ModuleT", bound=nn.Module)
 def set_precision(module: ModuleT, precision: str) -> ModuleT:
     """Convert ``module`` in place to ``"fp32"`` or ``"bf16"`` weights, channels-last; returns it.
 
-    The nets' outputs stay float32 in both cases.
+    Batch-norm parameters and statistics stay fp32. The nets' outputs stay float32 in both cases.
     """
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
@@ -30,13 +30,25 @@ def set_precision(module: ModuleT, precision: str) -> ModuleT:
     # Outside inference mode so the parameters stay normal tensors (with version counters, which the
     # packed-weight cache of fusionvo.models.packed relies on). Channels-last also speeds up fp32
     # convolutions on CPU (oneDNN's native layout).
+    # Batch norms stay fp32: they cost nothing next to the convs, and the channel-exchange decision
+    # |γ| < threshold must see γ unrounded (bf16 would move a γ of 0.01998 to 0.020020).
+    norms = [m for m in module.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
     with torch.inference_mode(False):
-        return module.to(dtype=dtype, memory_format=torch.channels_last)
+        kept = [{k: v.detach().float().clone() for k, v in m.state_dict().items()} for m in norms]
+        module.to(dtype=dtype, memory_format=torch.channels_last)
+        for norm, state in zip(norms, kept):
+            norm.float().load_state_dict(state)
+    return module
 
 
 def module_precision(module: nn.Module) -> str:
-    """``"fp32"`` or ``"bf16"``: the dtype of the module's floating-point parameters."""
-    dtypes = {p.dtype for p in module.parameters() if p.is_floating_point()}
+    """``"fp32"`` or ``"bf16"``: the dtype of the module's floating-point parameters (batch norms,
+    which :func:`set_precision` keeps in fp32, aside)."""
+    norms = {id(p) for m in module.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)
+             for p in m.parameters(recurse=False)}
+    dtypes = {p.dtype for p in module.parameters() if p.is_floating_point() and id(p) not in norms}
+    if not dtypes:
+        dtypes = {p.dtype for p in module.parameters() if p.is_floating_point()}
     if dtypes == {torch.float32}:
         return "fp32"
     if dtypes == {torch.bfloat16}:

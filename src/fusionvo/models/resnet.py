@@ -94,6 +94,43 @@ class ExchangeSpec:
         return slice(0, half), slice(half, channels)
 
 
+STREAM_LABELS = ("rgb", "depth")  # stream 0, stream 1 of a two-stream trunk
+
+
+@dataclass(frozen=True)
+class ExchangeCount:
+    """Channels of one stream of one BN layer with channel exchange: exchanged / exchangeable / all."""
+
+    layer: str
+    stream: str
+    exchanged: int
+    exchangeable: int
+    channels: int
+
+    @property
+    def fraction(self) -> float:
+        """Exchanged share of the exchangeable channels."""
+        return self.exchanged / self.exchangeable if self.exchangeable else 0.0
+
+
+def exchange_summary(counts: Sequence[ExchangeCount]) -> dict | None:
+    """What a run records of channel exchange (``metrics.json`` ``"exchange"``); None without CE.
+
+    ``mean_exchangeable``: the mean over layers and streams of the exchanged share of the exchangeable
+    channels; ``mean_of_all``: the same over all channels (half of it in the paper's mode).
+    """
+    if not counts:
+        return None
+    return {
+        "mean_exchangeable": sum(c.fraction for c in counts) / len(counts),
+        "mean_of_all": sum(c.exchanged / c.channels for c in counts) / len(counts),
+        "exchanged": sum(c.exchanged for c in counts),
+        "exchangeable": sum(c.exchangeable for c in counts),
+        "layers": {f"{c.layer}/{c.stream}": {"exchanged": c.exchanged, "exchangeable": c.exchangeable,
+                                             "channels": c.channels, "fraction": c.fraction} for c in counts},
+    }
+
+
 class ChannelExchange(nn.Module):
     """Channel Exchange (Wang et al. 2020) between two streams after a :class:`StreamBatchNorm2d`.
 
@@ -117,8 +154,12 @@ class ChannelExchange(nn.Module):
         self.register_buffer("allowed", allowed, persistent=False)
 
     def exchange_mask(self, scales: torch.Tensor) -> torch.Tensor:
-        """Boolean ``(2, C)``: ``True`` where stream ``k`` takes channel ``c`` from the other stream."""
-        return (scales.detach().abs() < self.spec.threshold) & self.allowed
+        """Boolean ``(2, C)``: ``True`` where stream ``k`` takes channel ``c`` from the other stream.
+
+        Decided in fp32 whatever the dtype of ``scales``: in bf16 both ``|γ|`` and the threshold would
+        round (0.02 → 0.020020), so channels just below the threshold would stay unexchanged.
+        """
+        return (scales.detach().float().abs() < float(self.spec.threshold)) & self.allowed
 
     def forward(self, x: torch.Tensor, scales: torch.Tensor) -> torch.Tensor:
         """``x``: ``(2·B, C, H, W)`` batch-norm outputs (stream 0 first); ``scales``: ``(2, C)`` γ."""

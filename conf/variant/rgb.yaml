@@ -1,0 +1,6 @@
+# @package _global_
+# A row of the fusion study: fusion=rgb as it is.
+defaults:
+  - override /fusion: rgb
+
+variant_name: rgb

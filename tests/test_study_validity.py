@@ -1,0 +1,249 @@
+"""What the fusion study measures: channel exchange counted and decided in fp32, its own learning rate,
+the shared depth start (``model.depth_init``), the ground-truth depth oracle, the study rows."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import TINY_SIZE, compose_train, tiny_train_overrides
+from fusionvo.geometry import depth_to_disp, disp_to_depth
+from fusionvo.models import build_pose_net, exchange_summary, set_precision
+from fusionvo.train import ConfigError, build_system, train, validate_config
+
+
+def _mlf(**kwargs):
+    return build_pose_net("mlf", height=TINY_SIZE[0], width=TINY_SIZE[1], **kwargs)
+
+
+def _set_gammas(net, value: float, count: int) -> None:
+    """The first ``count`` exchangeable channels of each CE layer and stream get ``|γ| = value``."""
+    with torch.no_grad():
+        for _, exchange, bn in net.encoder.exchange_modules():
+            for stream, span in enumerate(exchange.exchangeable):
+                bn[stream].weight[span.start:span.start + count] = value
+
+
+# ------------------------------------------------------------------------------ exchange accounting
+
+
+def test_exchange_counts_report_the_exact_fraction_of_hand_set_gammas() -> None:
+    net = _mlf(exchange="paper", threshold=0.02)
+    _set_gammas(net, 0.01, count=8)
+    counts = net.exchange_counts()
+    assert len(counts) == 16  # 8 residual blocks x 2 streams
+    for count in counts:
+        assert count.exchanged == 8 and count.exchangeable == count.channels // 2
+    summary = exchange_summary(counts)
+    widths = [64, 64, 64, 64, 128, 128, 128, 128, 256, 256, 256, 256, 512, 512, 512, 512]
+    assert summary["mean_exchangeable"] == pytest.approx(np.mean([8 / (w // 2) for w in widths]), abs=1e-12)
+    assert summary["mean_of_all"] == pytest.approx(np.mean([8 / w for w in widths]), abs=1e-12)
+    assert summary["exchanged"] == 8 * 16
+    assert summary["layers"]["layer1.0.bn2/rgb"] == {"exchanged": 8, "exchangeable": 32, "channels": 64,
+                                                      "fraction": 0.25}
+    # the logged fractions (of all channels) agree
+    assert net.exchange_fractions()["layer4.1.bn2/depth"] == pytest.approx(8 / 512)
+    # a net without exchange records none
+    assert exchange_summary(_mlf(exchange="none").exchange_counts()) is None
+
+
+def test_the_exchange_decision_is_made_in_fp32_at_the_threshold() -> None:
+    net = _mlf(exchange="all", threshold=0.02)
+    _set_gammas(net, 0.01998, count=3)  # rounds to 0.020020 in bf16: above the threshold there
+    name, exchange, bn = net.encoder.exchange_modules()[0]
+    scales = bn.scales()
+    assert bool((scales.bfloat16().abs() < torch.tensor(0.02).bfloat16())[0, :3].any()) is False  # the bf16 trap
+    assert exchange.exchange_mask(scales)[:, :3].all()
+    fp32 = sum(c.exchanged for c in net.exchange_counts())
+    assert fp32 == 3 * 16
+    set_precision(net, "bf16")
+    assert net.encoder.conv1.weight.dtype == torch.bfloat16 and bn[0].weight.dtype == torch.float32
+    assert sum(c.exchanged for c in net.exchange_counts()) == fp32
+    # and the bf16 net's forward does swap those channels: stream 0 gets stream 1's channel 0
+    block = net.encoder.layer1[0]
+    x = torch.randn(4, 64, 8, 8).bfloat16()
+    with torch.no_grad():
+        out = block.exchange(x, block.bn2.scales())
+    torch.testing.assert_close(out[:2, :3], x[2:, :3], rtol=0, atol=0)
+    torch.testing.assert_close(out[:2, 3:], x[:2, 3:], rtol=0, atol=0)
+
+
+def test_the_exchange_gammas_get_their_own_learning_rate(tiny_dataset: Path, tmp_path: Path) -> None:
+    overrides = [*tiny_train_overrides(tiny_dataset), "fusion=mlf", "model.pose_lr_scale=3", "model.optimizer.lr=1e-4",
+                 "model.exchange_lr_scale=50"]
+    system = build_system(compose_train(overrides, run_dir=tmp_path))
+    optimizer = system.configure_optimizers()["optimizer"]
+    lrs = [group["lr"] for group in optimizer.param_groups]
+    assert lrs == pytest.approx([1e-4, 3e-4, 5e-3])
+    gammas = {id(p) for p in optimizer.param_groups[2]["params"]}
+    assert gammas == {id(p) for p in system.pose_net.exchange_bn_weights()} and len(gammas) == 16  # 8 blocks x 2 streams
+    grouped = [id(p) for group in optimizer.param_groups for p in group["params"]]
+    assert sorted(grouped) == sorted(id(p) for p in system.parameters())  # each parameter once
+    # without the option the paper's single pose group is kept
+    plain = build_system(compose_train([*tiny_train_overrides(tiny_dataset), "fusion=mlf"], run_dir=tmp_path))
+    assert len(plain.configure_optimizers()["optimizer"].param_groups) == 1
+
+
+def test_an_mlf_run_records_its_exchange_and_gamma_histograms(tiny_dataset: Path, tmp_path: Path) -> None:
+    overrides = [*tiny_train_overrides(tiny_dataset, max_steps=1), "fusion=mlf", "callbacks.last_checkpoint=null",
+                 "model.log_images_every_n_steps=0"]
+    train(compose_train(overrides, run_dir=tmp_path))
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    exchange = metrics["exchange"]
+    assert set(exchange) >= {"mean_exchangeable", "mean_of_all", "layers"} and len(exchange["layers"]) == 16
+    assert exchange["mean_exchangeable"] == 0.0  # one step from γ = 1
+    assert (tmp_path / "plots" / "gamma_histograms.png").stat().st_size > 0
+    assert metrics["depth_source"] == "predicted" and metrics["depth_init"] is None
+    assert metrics["variant"] == "mlf"
+
+
+def test_the_report_shows_the_exchanged_share(tmp_path: Path) -> None:
+    from fusionvo.report import build_table, collect_runs, to_markdown
+
+    block = {"09": {"ate_rmse": 1.0, "t_rel": 2.0, "r_rel": 3.0, "rpe_trans": 0.1, "rpe_rot": 0.2}}
+    block["average"] = dict(block["09"])
+    for job, (variant, exchanged, abs_rel) in enumerate([("mlf", 0.125, 0.2), ("rgb", None, 0.3)]):
+        folder = tmp_path / str(job)
+        folder.mkdir()
+        payload = {"fusion": variant, "variant": variant, "seed": 0, "status": "ok", "test": block,
+                   "test_depth": {"abs_rel": abs_rel}, "depth_init": "/ckpt/depth.ckpt",
+                   "exchange": None if exchanged is None else {"mean_exchangeable": exchanged}}
+        (folder / "metrics.json").write_text(json.dumps(payload))
+    table = build_table(collect_runs(tmp_path))
+    mlf = next(row for row in table.rows if row.fusion == "mlf")
+    assert mlf.cells["run_exchanged"].mean == pytest.approx(12.5)
+    assert mlf.cells["run_abs_rel"].mean == pytest.approx(0.2)
+    rgb = next(row for row in table.rows if row.fusion == "rgb")
+    assert "run_exchanged" not in rgb.cells
+    markdown = to_markdown(table)
+    assert "exchanged %" in markdown.splitlines()[0] and "| 12.50 |" in markdown
+
+
+# ---------------------------------------------------------------------------------- depth start
+
+
+def _one_step_checkpoint(tiny_dataset: Path, run_dir: Path, fusion: str = "rgb") -> Path:
+    overrides = [*tiny_train_overrides(tiny_dataset, max_steps=1), f"fusion={fusion}", "test=false",
+                 "callbacks.last_checkpoint=null", "model.log_images_every_n_steps=0"]
+    payload = train(compose_train(overrides, run_dir=run_dir))
+    return Path(payload["checkpoint"])
+
+
+def test_depth_init_starts_the_depth_net_from_the_checkpoint(tiny_dataset: Path, tmp_path: Path) -> None:
+    ckpt = _one_step_checkpoint(tiny_dataset, tmp_path / "pretrain")
+    saved = torch.load(ckpt, map_location="cpu", weights_only=False)["state_dict"]
+    overrides = [*tiny_train_overrides(tiny_dataset), "fusion=mlf", f"model.depth_init={ckpt}"]
+    system = build_system(compose_train(overrides, run_dir=tmp_path / "run"))
+    fresh = build_system(compose_train([*tiny_train_overrides(tiny_dataset), "fusion=mlf"], run_dir=tmp_path / "x"))
+    differs = 0
+    for key, value in system.depth_net.state_dict().items():
+        torch.testing.assert_close(value, saved[f"depth_net.{key}"], rtol=0, atol=0)
+        differs += not torch.equal(value, fresh.depth_net.state_dict()[key])
+    assert differs > 0  # it is not the fresh initialisation
+
+
+def test_a_mismatched_depth_init_is_one_error_naming_the_key(tiny_dataset: Path, tmp_path: Path) -> None:
+    ckpt = _one_step_checkpoint(tiny_dataset, tmp_path / "pretrain")
+    checkpoint = torch.load(ckpt, map_location="cpu", weights_only=False)
+    checkpoint["state_dict"]["depth_net.decoder.extra.weight"] = torch.zeros(1)
+    bad = tmp_path / "bad.ckpt"
+    torch.save(checkpoint, bad)
+    overrides = [*tiny_train_overrides(tiny_dataset), "fusion=mlf", f"model.depth_init={bad}"]
+    with pytest.raises(ValueError, match=r"unexpected key 'decoder\.extra\.weight'"):
+        build_system(compose_train(overrides, run_dir=tmp_path / "run"))
+    missing = compose_train([*tiny_train_overrides(tiny_dataset), f"model.depth_init={tmp_path / 'none.ckpt'}"],
+                            run_dir=tmp_path / "run")
+    with pytest.raises(ConfigError, match="model.depth_init=.*no such checkpoint file"):
+        validate_config(missing)
+
+
+# --------------------------------------------------------------------------- ground-truth depth
+
+
+def test_depth_to_disp_inverts_disp_to_depth() -> None:
+    disp = torch.linspace(0.0, 1.0, 11)
+    depth = disp_to_depth(disp, 0.1, 100.0)[1]
+    torch.testing.assert_close(depth_to_disp(depth, 0.1, 100.0), disp, rtol=1e-5, atol=1e-6)
+    assert depth_to_disp(torch.tensor([0.0, 1e6]), 0.1, 100.0).tolist() == [0.0, 0.0]  # invalid, beyond max
+
+
+def test_ground_truth_depth_source_feeds_the_true_disparity(tiny_dataset: Path, tmp_path: Path) -> None:
+    from hydra.utils import instantiate
+
+    from fusionvo.data.datamodule import finish_train_batch
+
+    overrides = [*tiny_train_overrides(tiny_dataset), "fusion=early", "fusion.depth_source=ground_truth",
+                 "data.train_depth=true"]
+    cfg = compose_train(overrides, run_dir=tmp_path)
+    validate_config(cfg)
+    datamodule = instantiate(cfg.data)
+    datamodule.setup("fit")
+    batch = finish_train_batch(next(iter(datamodule.train_dataloader())))
+    assert batch["depth_gt"].shape == (2, 3, 1, *TINY_SIZE) and bool((batch["depth_gt"] > 0).any())
+    system = build_system(cfg, run_dir=tmp_path)
+    seen = {}
+
+    def capture(module, args, kwargs):
+        seen["disp_target"], seen["disp_source"] = args[2], args[3]
+
+    system.pose_net.register_forward_pre_hook(capture, with_kwargs=True)
+    system.snippet_poses(batch, system.predict_disparities(batch["frames_aug"])[0])
+    truth = depth_to_disp(batch["depth_gt"], 0.1, 100.0)
+    torch.testing.assert_close(seen["disp_target"], truth[:, 1].repeat(2, 1, 1, 1), rtol=0, atol=0)
+    torch.testing.assert_close(seen["disp_source"], torch.cat([truth[:, 0], truth[:, 2]]), rtol=0, atol=0)
+    # evaluation pairs use the truth of frames t and t+1
+    pairs = next(iter(datamodule.val_dataloader()))
+    with torch.no_grad():
+        system.eval()._eval_step(pairs, None, None)
+    expected = depth_to_disp(torch.stack([pairs["depth_gt"], pairs["depth_gt_next"]], 1), 0.1, 100.0)
+    torch.testing.assert_close(seen["disp_target"], expected[:, 0], rtol=0, atol=0)
+    torch.testing.assert_close(seen["disp_source"], expected[:, 1], rtol=0, atol=0)
+
+
+def test_ground_truth_depth_source_without_depth_is_a_clear_error(tiny_dataset: Path, tmp_path: Path) -> None:
+    from fusionvo.data.kitti import FrameReader, SnippetDataset, load_sequence
+
+    cfg = compose_train([*tiny_train_overrides(tiny_dataset), "fusion.depth_source=ground_truth"], run_dir=tmp_path)
+    with pytest.raises(ConfigError, match="fusion.depth_source=ground_truth .* set data.train_depth=true"):
+        validate_config(cfg)
+    sequence = load_sequence(tiny_dataset, "00")
+    no_depth = FrameReader(dataclasses.replace(sequence, depth_paths=None), TINY_SIZE)
+    with pytest.raises(ValueError, match="needs ground-truth depth, but these sequences have no depth/ folder"):
+        SnippetDataset([no_depth], with_depth=True)
+
+
+# -------------------------------------------------------------------------------- data and rows
+
+
+def test_frame_stride_spaces_the_snippet(tiny_dataset: Path) -> None:
+    from fusionvo.data.kitti import FrameReader, SnippetDataset, load_sequence
+
+    reader = FrameReader(load_sequence(tiny_dataset, "00"), TINY_SIZE)
+    one, two = SnippetDataset([reader]), SnippetDataset([reader], stride=2)
+    assert len(one) == 6 and len(two) == 4  # 8 frames: t in 1..6 and 2..5
+    item = two[0]
+    assert item["index"] == 2
+    for k, frame in enumerate((0, 2, 4)):
+        expected = torch.from_numpy(reader.image(frame)).permute(2, 0, 1).float() / 255
+        torch.testing.assert_close(item["frames"][k], expected)
+    with pytest.raises(ValueError, match="data.frame_stride=0"):
+        SnippetDataset([reader], stride=0)
+
+
+@pytest.mark.parametrize(
+    "variant,fusion,exchange,source",
+    [("mlf_exchange_none", "mlf", "none", "predicted"), ("mlf_gt_depth", "mlf", "paper", "ground_truth"),
+     ("early_gt_depth", "early", None, "ground_truth"), ("late", "late", None, "predicted")],
+)
+def test_study_rows_compose(variant: str, fusion: str, exchange: str | None, source: str) -> None:
+    cfg = compose_train([f"variant={variant}", "experiment=synthetic_quick"])
+    assert cfg.fusion.name == fusion and cfg.fusion.depth_source == source
+    assert cfg.fusion.pose_net.get("exchange") == exchange
+    assert cfg.data.train_depth == (source == "ground_truth")
+    assert cfg.fusion.pose_net.antisymmetric  # the experiment's settings still apply
+    assert cfg.variant_name == variant.replace("_exchange_none", " exchange=none").replace("_gt_depth", " gt-depth")
