@@ -6,8 +6,11 @@
     python experiments/run_study.py -- trainer=gpu data.root=/data/kitti   # extra Hydra overrides
     make study ARGS="--seeds 0,1,2"
 
-Steps: (1) ``python -m fusionvo.train -m experiment=fusion_study hydra.sweep.dir=<sweep>``
-(one job per fusion variant and seed); (2) ``python -m fusionvo.report <sweep>``; (3) copy
+Steps: (0) the shared depth start (``--depth-start auto``, the default): ``experiment=depth_pretrain``
+trained once and cached under ``data/depth_start/<fingerprint>/`` (:mod:`fusionvo.study`), reused while
+the data and its config are unchanged; every job then gets ``model.depth_init=<checkpoint>``;
+(1) ``python -m fusionvo.train -m experiment=fusion_study hydra.sweep.dir=<sweep>``
+(one job per study row of ``conf/variant/`` and seed); (2) ``python -m fusionvo.report <sweep>``; (3) copy
 ``report.md``, ``report.csv`` and ``plots/`` to ``experiments/results/<name>/`` together with
 ``study.json`` (the command, the sweep folder, the commit, the date).
 """
@@ -64,13 +67,33 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def train_command(sweep_dir: Path, seeds: Sequence[int], quick: bool, extra: Sequence[str]) -> list[str]:
+def train_command(
+    sweep_dir: Path, seeds: Sequence[int], quick: bool, extra: Sequence[str], depth_init: Path | None = None
+) -> list[str]:
     """The ``fusionvo.train`` multirun command line of the study."""
     return [
         sys.executable, "-m", "fusionvo.train", "-m", "experiment=fusion_study",
         f"hydra.sweep.dir={sweep_dir}", f"seed={','.join(str(s) for s in seeds)}",
         *(QUICK_OVERRIDES if quick else ()), *extra,
+        *([f"model.depth_init={depth_init}"] if depth_init is not None else []),
     ]
+
+
+def resolve_depth_start(choice: str, quick: bool, extra: Sequence[str]) -> tuple[Path | None, dict | None]:
+    """``--depth-start``: ``none`` (fresh depth nets), a checkpoint path, or ``auto`` (the cached pretraining)."""
+    if choice == "none":
+        return None, None
+    if choice != "auto":
+        path = Path(choice).resolve()
+        if not path.is_file():
+            raise SystemExit(f"error: --depth-start {choice}: no such checkpoint file")
+        return path, {"checkpoint": str(path), "source": "given"}
+    from fusionvo.study import ensure_depth_start
+
+    ckpt, record = ensure_depth_start([*(QUICK_OVERRIDES if quick else ()), *extra], root_dir=REPO)
+    summary = {key: record.get(key) for key in ("checkpoint", "fingerprint", "reused", "wall_seconds", "test_depth")}
+    print(f"[study] depth start: {ckpt} ({'reused' if record['reused'] else 'trained now'})", flush=True)
+    return ckpt, {**summary, "source": "experiment=depth_pretrain"}
 
 
 def git_commit() -> str | None:
@@ -118,17 +141,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--results-dir", type=Path, default=None, help="default experiments/results/<name>")
     parser.add_argument("--report-only", action="store_true", help="skip training: report on --sweep-dir")
     parser.add_argument("--dry-run", action="store_true", help="print the training command and stop")
+    parser.add_argument("--depth-start", default="auto",
+                        help="auto: the cached experiment=depth_pretrain checkpoint (trained if missing); "
+                             "none: fresh depth nets; or a checkpoint path (default auto)")
     args = parser.parse_args(argv)
 
     name = args.name or ("fusion_study_quick" if args.quick else "fusion_study")
     stamp = dt.datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
     sweep_dir = (args.sweep_dir or SWEEPS / name / stamp).resolve()
     results_dir = (args.results_dir or RESULTS / name).resolve()
-    command = train_command(sweep_dir, args.seeds, args.quick, extra)
     commit = git_commit()  # before training: a long study may outlive the checkout's HEAD
     if args.dry_run:
-        print(" ".join(command))
+        print(" ".join(train_command(sweep_dir, args.seeds, args.quick, extra)))
         return 0
+    depth_init, depth_start = (None, None) if args.report_only else resolve_depth_start(
+        args.depth_start, args.quick, extra)
+    command = train_command(sweep_dir, args.seeds, args.quick, extra, depth_init)
     if args.report_only:
         if args.sweep_dir is None:
             parser.error("--report-only needs --sweep-dir")
@@ -152,6 +180,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "quick": args.quick,
         "commit": commit,
         "date": stamp,
+        "depth_start": depth_start,
     }
     written = publish(sweep_dir, results_dir, provenance)
     print(f"[study] published {len(written)} files to {results_dir}")

@@ -148,13 +148,15 @@ def test_paper_kitti_holds_the_papers_numbers(tmp_path: Path) -> None:
     assert cfg.experiment_name == "paper_kitti"
 
 
-def test_fusion_study_is_a_multirun_over_the_six_fusions(tmp_path: Path) -> None:
+def test_fusion_study_is_a_multirun_over_the_six_fusions_the_ablation_and_the_oracles(tmp_path: Path) -> None:
     from hydra import compose, initialize_config_dir
 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         cfg = compose("train", overrides=["experiment=fusion_study"], return_hydra_config=True)
     assert cfg.hydra.mode.name == "MULTIRUN"
-    assert cfg.hydra.sweeper.params.fusion.split(",") == list(FUSIONS)
+    rows = cfg.hydra.sweeper.params.variant.split(",")
+    assert rows == [*FUSIONS, "mlf_exchange_none", "mlf_gt_depth", "early_gt_depth"]
+    assert set(rows) <= set(options("variant"))
     assert cfg.experiment_name == "fusion_study"
     assert cfg.data.height == 64 and cfg.model.scheduler_interval == "step"  # the synthetic_quick base
     # the same step budget for every variant: make train's time guard does not cut the slower nets

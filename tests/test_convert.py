@@ -296,13 +296,33 @@ def test_wrong_release_files_name_the_first_offending_key(tmp_path):
         convert_mlfvo(tmp_path, "cen")
 
 
-def test_cli_rejects_bad_arguments(tmp_path):
-    with pytest.raises(ValueError, match="missing variant"):
-        main(["from=mlfvo", f"src={tmp_path}", f"out={tmp_path / 'x.ckpt'}"])
-    with pytest.raises(ValueError, match="unknown source format from='monodepth2'"):
-        main(["from=monodepth2", f"src={tmp_path}", f"out={tmp_path / 'x.ckpt'}", "variant=early"])
-    with pytest.raises(ValueError, match="unknown option 'varient'"):
-        main(["from=mlfvo", f"src={tmp_path}", f"out={tmp_path / 'x.ckpt'}", "varient=early"])
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (["from=mlfvo", "out=x.ckpt", "src=SRC"], "error: missing variant"),
+        (["from=monodepth2", "src=SRC", "out=x.ckpt", "variant=early"], "error: unknown source format from='monodepth2'"),
+        (["from=mlfvo", "src=SRC", "out=x.ckpt", "varient=early"], "error: unknown option 'varient'"),
+        (["from=mlfvo", "src=SRC", "out=x.ckpt", "variant=early"], "error: MLF-VO release file not found: SRC/encoder.pth"),
+    ],
+)
+def test_cli_bad_arguments_are_one_line_and_exit_code_2(tmp_path, capsys, args, message):
+    args = [a.replace("SRC", str(tmp_path)) for a in args]
+    with pytest.raises(SystemExit) as exited:
+        main(args)
+    assert exited.value.code == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(message.replace("SRC", str(tmp_path))), lines
+
+
+def test_monodepth2s_non_tensor_encoder_entries_are_accepted_and_checked(tmp_path):
+    _write_release(tmp_path, "early", seed=1)
+    encoder = torch.load(tmp_path / "encoder.pth")
+    torch.save({**encoder, "use_stereo": False}, tmp_path / "encoder.pth")  # as Monodepth2's trainer saves it
+    _, _, meta = convert_mlfvo(tmp_path, "early")
+    assert meta["image_size"] == [H, W]
+    torch.save({**encoder, "use_stereo": "no"}, tmp_path / "encoder.pth")
+    with pytest.raises(ValueError, match=r"encoder.pth: entry 'use_stereo' is a str, expected bool"):
+        convert_mlfvo(tmp_path, "early")
 
 
 # -------------------------------------------------------------------------------- checkpoints

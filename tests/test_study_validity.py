@@ -247,3 +247,32 @@ def test_study_rows_compose(variant: str, fusion: str, exchange: str | None, sou
     assert cfg.data.train_depth == (source == "ground_truth")
     assert cfg.fusion.pose_net.antisymmetric  # the experiment's settings still apply
     assert cfg.variant_name == variant.replace("_exchange_none", " exchange=none").replace("_gt_depth", " gt-depth")
+
+
+def test_the_depth_start_is_cached_and_remade_when_its_config_changes(tmp_path: Path) -> None:
+    from fusionvo.study import ensure_depth_start
+
+    calls = []
+
+    def fake_train(overrides, run_dir):  # stands for fusionvo.train: a checkpoint and a metrics.json
+        calls.append(list(overrides))
+        run_dir.mkdir(parents=True)
+        torch.save({"state_dict": {"depth_net.w": torch.full((1,), float(len(calls)))}}, run_dir / "best.ckpt")
+        return {"status": "ok", "checkpoint": str(run_dir / "best.ckpt"), "test_depth": {"abs_rel": 0.18}}
+
+    cache = tmp_path / "cache"
+    first, record = ensure_depth_start(["trainer.max_steps=3"], cache_root=cache, root_dir=tmp_path, train=fake_train)
+    assert not record["reused"] and record["test_depth"] == {"abs_rel": 0.18} and first.is_file()
+    again, record = ensure_depth_start(["trainer.max_steps=3"], cache_root=cache, root_dir=tmp_path, train=fake_train)
+    assert again == first and record["reused"] and len(calls) == 1  # nothing retrained
+    assert json.loads((first.parent / "depth_start.json").read_text())["fingerprint"] == first.parent.name
+    # a changed pretraining config or changed data make a new start; where the data lies does not
+    other, record = ensure_depth_start(["trainer.max_steps=4"], cache_root=cache, root_dir=tmp_path, train=fake_train)
+    assert other != first and not record["reused"] and len(calls) == 2
+    data, _ = ensure_depth_start(["trainer.max_steps=3", "data.synthetic.seed=1"], cache_root=cache,
+                                 root_dir=tmp_path, train=fake_train)
+    assert data not in (first, other) and len(calls) == 3
+    moved, record = ensure_depth_start(["trainer.max_steps=3"], cache_root=cache, root_dir=tmp_path / "elsewhere",
+                                       train=fake_train)
+    assert moved == first and record["reused"]
+    assert torch.load(first, weights_only=True)["state_dict"]["depth_net.w"].item() == 1.0

@@ -476,3 +476,14 @@ def test_straight_motion_baseline_is_exact_on_straight_ground_truth() -> None:
     assert result["00"]["ate_rmse"] < 1e-9 and result["00"]["t_rel"] < 1e-6
     assert result["01"]["ate_rmse"] > 1.0 and result["01"]["r_rel"] > 10.0  # a straight line misses a 100° arc
     assert result["average"]["ate_rmse"] == pytest.approx((result["00"]["ate_rmse"] + result["01"]["ate_rmse"]) / 2)
+
+
+def test_a_cli_run_prints_each_lightning_line_once_and_no_advertising(tiny_dataset: Path, tmp_path: Path) -> None:
+    args = [*tiny_train_overrides(tiny_dataset, max_steps=1), "fusion=rgb", "test=false", "callbacks.last_checkpoint=null",
+            "model.log_images_every_n_steps=0", f"hydra.run.dir={tmp_path / 'run'}"]
+    result = run_train_cli(args, cwd=tmp_path, timeout=300)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+    output = result.stdout + result.stderr
+    assert output.count("Seed set to 0") == 1, output[-3000:]
+    assert "💡" not in output and "litlogger" not in output
+    assert "Seed set to 0" in (tmp_path / "run" / "train.log").read_text()  # Hydra's run log has it too

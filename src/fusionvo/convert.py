@@ -199,6 +199,17 @@ def _load_release_file(directory: Path, name: str) -> dict[str, Any]:
     return dict(state)
 
 
+# Non-tensor entries Monodepth2's trainer saves in encoder.pth (trainer.save_model: height, width, use_stereo).
+ENCODER_EXTRAS: dict[str, type] = {"height": int, "width": int, "use_stereo": bool}
+
+
+def _check_encoder_extras(encoder: Mapping[str, Any], where: str) -> None:
+    for key, kind in ENCODER_EXTRAS.items():
+        value = encoder.get(key)
+        if value is not None and (type(value) is not kind):  # bool is an int subclass: compare exactly
+            raise ValueError(f"{where}: entry {key!r} is a {type(value).__name__}, expected {kind.__name__}")
+
+
 def _image_size(encoder: Mapping[str, Any], where: str) -> tuple[int, int]:
     for key in ("height", "width"):
         if key not in encoder:
@@ -237,6 +248,7 @@ def convert_mlfvo(
         raise ValueError(f"unknown MLF-VO variant {variant!r}; valid: {', '.join(MLFVO_VARIANTS)}")
     src = Path(src)
     encoder, decoder, pose = (_load_release_file(src, name) for name in RELEASE_FILES)
+    _check_encoder_extras(encoder, str(src / "encoder.pth"))
     height, width = _image_size(encoder, str(src / "encoder.pth"))
     depth_net = DepthNet()
     plan = monodepth2_depth_plan(depth_net)
@@ -246,7 +258,7 @@ def convert_mlfvo(
         encoder_plan,
         encoder,
         str(src / "encoder.pth"),
-        ignored=("height", "width", "encoder.fc.weight", "encoder.fc.bias"),
+        ignored=(*ENCODER_EXTRAS, "encoder.fc.weight", "encoder.fc.bias"),
     )
     depth_state.update(apply_plan(decoder_plan, decoder, str(src / "depth.pth")))
     load_state_strict(depth_net, depth_state, str(src / "encoder.pth + depth.pth"))
@@ -263,7 +275,16 @@ def convert_mlfvo(
 
 
 def main(argv: Sequence[str] | None = None) -> Path:
-    """CLI: ``from=mlfvo src=DIR out=FILE variant=V [output_scale=S]`` (Hydra-style key=value)."""
+    """CLI: ``from=mlfvo src=DIR out=FILE variant=V [output_scale=S]``; bad input: one ``error:`` line, exit 2."""
+    try:
+        return convert(argv)
+    except (FileNotFoundError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+
+
+def convert(argv: Sequence[str] | None = None) -> Path:
+    """The CLI's work: parse ``key=value`` arguments, convert, write the checkpoint."""
     args = list(sys.argv[1:] if argv is None else argv)
     for arg in args:
         if "=" not in arg:

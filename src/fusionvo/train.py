@@ -461,6 +461,9 @@ def run(cfg: DictConfig) -> float:
     from fusionvo.callbacks import NonFiniteLossError
     from fusionvo.utils.run_files import write_metrics_json
 
+    from fusionvo.utils.logs import route_lightning_logs
+
+    route_lightning_logs()
     multirun = _is_multirun()
     try:
         validate_config(cfg)

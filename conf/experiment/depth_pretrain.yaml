@@ -1,0 +1,31 @@
+# @package _global_
+# The study's shared start: depth net + RGB pose net trained once on the training split, the analogue
+# of the ImageNet start that KITTI work assumes. experiments/run_study.py runs it when its cache
+# (data/depth_start/<fingerprint>/) lacks it and starts every variant from its depth net
+# (model.depth_init=...). By hand:
+#   python -m fusionvo.train experiment=depth_pretrain
+# Measured runs behind these settings: experiments/results/depth_start_cpu.md.
+defaults:
+  - synthetic_quick
+  - override /fusion: rgb
+
+experiment_name: depth_pretrain
+
+data:
+  # sources two frames away: at 64x192 the flow near the image centre is sub-pixel at ~1 m per
+  # frame, which leaves the photometric loss little to say about far depth
+  frame_stride: 2
+
+trainer:
+  max_steps: 2400
+  max_time: null
+  val_check_interval: 300
+
+model:
+  select_on: rpe_rot
+  scheduler:
+    milestones: [1800]
+
+callbacks:
+  last_checkpoint:
+    every_n_train_steps: 300
