@@ -145,6 +145,7 @@ def test_paper_kitti_holds_the_papers_numbers(tmp_path: Path) -> None:
     assert (loss.lambda_gc, loss.lambda_smooth, loss.lambda_reg, loss.alpha) == (1e-2, 1e-3, 2e-5, 0.1)
     assert cfg.fusion.name == "mlf" and cfg.fusion.pose_net.threshold == 0.02
     assert cfg.model.detach_pose_disp is False
+    assert cfg.model.exchange_lr_scale is None  # the paper's one learning rate for the CE γ too
     assert cfg.experiment_name == "paper_kitti"
 
 
@@ -234,3 +235,24 @@ def test_ddp_in_a_local_multirun_is_refused(tiny_dataset: Path, tmp_path: Path) 
         validate_config(compose_train(base, run_dir=tmp_path))
     validate_config(compose_train([*base, "hydra/launcher=slurm"], run_dir=tmp_path))  # SLURM starts the ranks
     validate_config(compose_train([*base[:-1]], run_dir=tmp_path))  # a single DDP run is fine
+
+
+def test_the_model_config_is_the_system_signature_with_the_same_defaults() -> None:
+    import inspect
+
+    from omegaconf import OmegaConf
+
+    from fusionvo.system import FusionVOSystem
+
+    model = OmegaConf.load(CONF_DIR / "model" / "default.yaml")
+    assert model._target_ == "fusionvo.system.FusionVOSystem"
+    parameters = inspect.signature(FusionVOSystem.__init__).parameters
+    keys = {k for k in model if not k.startswith("_")}
+    # every key is an argument, and every argument but the two that fusionvo.train adds is a key
+    assert keys <= set(parameters), keys - set(parameters)
+    assert set(parameters) - keys == {"self", "run_dir", "checkpoint_meta"}
+    for key in keys:
+        default = parameters[key].default
+        value = model[key] if not OmegaConf.is_interpolation(model, key) else None
+        if default is not inspect.Parameter.empty and isinstance(value, (bool, int, float, str)):
+            assert value == default, f"model.{key}: yaml {value!r}, signature {default!r}"

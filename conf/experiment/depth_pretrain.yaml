@@ -11,6 +11,10 @@ defaults:
 
 experiment_name: depth_pretrain
 
+fusion:
+  lambda_reg: 0.0           # pinned: the channel-exchange settings of synthetic_quick do not concern
+                            # the rgb net, and must not change this start's cache fingerprint
+
 data:
   # sources two frames away: at 64x192 the flow near the image centre is sub-pixel at ~1 m per
   # frame, which leaves the photometric loss little to say about far depth
@@ -22,6 +26,7 @@ trainer:
   val_check_interval: 300
 
 model:
+  exchange_lr_scale: null   # pinned, as fusion.lambda_reg
   select_on: rpe_rot
   scheduler:
     milestones: [1800]

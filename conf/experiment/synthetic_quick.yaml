@@ -43,6 +43,10 @@ model:
     fused: true               # one fused Adam kernel over all parameters (CPU and CUDA)
   # the pose net learns at 3e-4: rotation is what t_rel punishes, and it is learned late
   pose_lr_scale: 3
+  # mlf: its channel-exchange γ learn at 5e-3. Adam moves a weight ~lr per step, so at 3e-4 no γ can
+  # fall from 1 to the 0.02 threshold in 700 steps and nothing is ever exchanged (0 % in runs G1-G8);
+  # experiments/results/exchange_cpu.md has the measured exchange and the λ3 x threshold grid.
+  exchange_lr_scale: 50
   # validate, select and test the average of the last few dozen steps: single checkpoints of such a
   # short run swing (val t_rel 10 -> 26 -> 14 % over 180 steps without it)
   ema_decay: 0.99

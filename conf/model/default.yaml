@@ -1,4 +1,11 @@
-# The depth net, the loss and the optimiser shared by every fusion (the pose net is in fusion/).
+# The LightningModule: the depth net, the loss and the optimiser shared by every fusion, the pose net
+# of fusion/ (Hydra instantiates all of it; fusionvo.train adds only run_dir and the checkpoint meta).
+# Every key is a FusionVOSystem argument, so model.<kwarg>=... reaches it without code changes.
+_target_: fusionvo.system.FusionVOSystem
+pose_net: ${fusion.pose_net}
+fusion: ${fusion.name}
+depth_source: ${fusion.depth_source}
+force_nan_steps: ${debug_nan_steps}
 depth_net:
   _target_: fusionvo.models.DepthNet
   pretrained: null         # local torchvision resnet18 .pth, never downloaded
@@ -11,6 +18,8 @@ loss:
   alpha: 0.1               # α of the regulariser
   num_scales: 4
   automask: true
+  min_depth: ${model.min_depth}
+  max_depth: ${model.max_depth}
 optimizer:
   _target_: torch.optim.Adam
   _partial_: true
@@ -46,6 +55,9 @@ ema_decay: null
 select_on: t_rel
 min_depth: 0.1
 max_depth: 100.0
+# Trajectory alignment of the validation/test odometry metrics: 7dof (the monocular protocol), 6dof,
+# scale or none.
+alignment: 7dof
 # Images (input, disparity, warped source, auto-mask) every N training steps, and at most this
 # many validation batches' disparities per validation run.
 log_images_every_n_steps: 250

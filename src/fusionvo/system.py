@@ -92,7 +92,7 @@ class FusionVOSystem(pl.LightningModule):
         exchange_lr_scale: float | None = None,
         depth_source: str = "predicted",
         depth_init: str | Path | None = None,
-        channels_last: bool = False,
+        channels_last: bool = True,
         ema_decay: float | None = None,
         select_on: str = "t_rel",
         fusion: str = "mlf",
@@ -295,6 +295,8 @@ class FusionVOSystem(pl.LightningModule):
         if self.ema is not None and not self.ema.swapped:
             self.ema.swap()
             self.ema = None
+        if self.run_dir is not None and self.trainer.is_global_zero:
+            self._write_gamma_histograms()  # the test stage redraws them for the weights it tests
 
     def _nets(self) -> list[tuple[str, nn.Module]]:
         return [("depth_net", self.depth_net), ("pose_net", self.pose_net)]
@@ -554,9 +556,13 @@ class FusionVOSystem(pl.LightningModule):
                                           title=f"Sequence {seq}")
             plots.plot_rpe_along_sequence({name: (result.rpe_frame_ids, result.rpe_trans_per_frame)},
                                           plot_dir / f"rpe_{seq}.png", title=f"Sequence {seq}")
+        self._write_gamma_histograms()
+
+    def _write_gamma_histograms(self) -> None:
         gammas = self.pose_net.exchange_gammas()
-        if gammas:
-            plots.plot_gamma_histograms(gammas, float(self.pose_net.threshold), plot_dir / "gamma_histograms.png")
+        if gammas and self.run_dir is not None:
+            plots.plot_gamma_histograms(gammas, float(self.pose_net.threshold),
+                                        self.run_dir / "plots" / "gamma_histograms.png")
 
     # ---------------------------------------------------------- checkpoints
 

@@ -196,36 +196,11 @@ def checkpoint_meta(cfg: DictConfig) -> dict[str, Any]:
 
 
 def build_system(cfg: DictConfig, run_dir: str | Path | None = None):
-    """The :class:`~fusionvo.system.FusionVOSystem` of a composed config (nets built by Hydra)."""
+    """The :class:`~fusionvo.system.FusionVOSystem` of a composed config: ``cfg.model`` instantiated by Hydra
+    (nets, loss, optimiser and scheduler nested), plus the run directory and the checkpoint meta."""
     from hydra.utils import instantiate
 
-    from fusionvo.system import FusionVOSystem
-
-    model = cfg.model
-    return FusionVOSystem(
-        depth_net=instantiate(model.depth_net),
-        pose_net=instantiate(cfg.fusion.pose_net),
-        loss=instantiate(model.loss, min_depth=model.min_depth, max_depth=model.max_depth),
-        optimizer=instantiate(model.optimizer),
-        scheduler=instantiate(model.scheduler) if model.get("scheduler") is not None else None,
-        scheduler_interval=model.get("scheduler_interval", "epoch"),
-        detach_pose_disp=bool(model.get("detach_pose_disp", False)),
-        pose_lr_scale=float(model.get("pose_lr_scale", 1.0)),
-        exchange_lr_scale=None if model.get("exchange_lr_scale") is None else float(model.exchange_lr_scale),
-        depth_source=str(cfg.fusion.get("depth_source", "predicted")),
-        depth_init=model.get("depth_init"),
-        channels_last=bool(model.get("channels_last", False)),
-        ema_decay=None if model.get("ema_decay") is None else float(model.ema_decay),
-        select_on=str(model.get("select_on", "t_rel")),
-        fusion=str(cfg.fusion.name),
-        checkpoint_meta=checkpoint_meta(cfg),
-        run_dir=run_dir,
-        min_depth=float(model.min_depth),
-        max_depth=float(model.max_depth),
-        log_images_every_n_steps=int(model.get("log_images_every_n_steps", 0)),
-        num_log_images=int(model.get("num_log_images", 2)),
-        force_nan_steps=list(cfg.get("debug_nan_steps") or []),
-    )
+    return instantiate(cfg.model, run_dir=run_dir, checkpoint_meta=checkpoint_meta(cfg))
 
 
 def _instantiate_all(section: DictConfig | None, what: str) -> list[Any]:
