@@ -161,7 +161,7 @@ def test_cli(tmp_path: Path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sc"]  # no outputs/, .hydra or logs
 
     bad = _cli(f"pred_dir={pred}", f"gt_dir={GT_DIR}", 'seqs=["09","21"]', cwd=tmp_path)
-    assert bad.returncode != 0
+    assert bad.returncode == 2
     assert bad.stderr.strip().splitlines() == [
-        "fusionvo.evaluate: error: method sc (" + str(pred) + ") has no prediction for sequence(s) 21"
+        "error: method sc (" + str(pred) + ") has no prediction for sequence(s) 21"
     ]

@@ -100,6 +100,9 @@ def test_an_mlf_run_records_its_exchange_and_gamma_histograms(tiny_dataset: Path
     assert (tmp_path / "plots" / "gamma_histograms.png").stat().st_size > 0
     assert metrics["depth_source"] == "predicted" and metrics["depth_init"] is None
     assert metrics["variant"] == "mlf"
+    # the checkpoint holds plain Python values only: the safe loader (what the test stage uses) reads it
+    checkpoint = torch.load(metrics["checkpoint"], map_location="cpu", weights_only=True)
+    assert isinstance(checkpoint["fusionvo"], dict) and isinstance(checkpoint["hyper_parameters"]["force_nan_steps"], list)
 
 
 def test_the_report_shows_the_exchanged_share(tmp_path: Path) -> None:

@@ -487,3 +487,15 @@ def test_a_cli_run_prints_each_lightning_line_once_and_no_advertising(tiny_datas
     assert output.count("Seed set to 0") == 1, output[-3000:]
     assert "💡" not in output and "litlogger" not in output
     assert "Seed set to 0" in (tmp_path / "run" / "train.log").read_text()  # Hydra's run log has it too
+
+
+def test_model_alignment_reaches_the_validation_metric(tiny_dataset: Path, tmp_path: Path) -> None:
+    values = {}
+    for alignment in ("7dof", "none"):
+        overrides = [*tiny_train_overrides(tiny_dataset, max_steps=1), "fusion=rgb", "test=false",
+                     "callbacks.last_checkpoint=null", "model.log_images_every_n_steps=0",
+                     f"model.alignment={alignment}"]
+        payload = train(compose_train(overrides, run_dir=tmp_path / alignment))
+        values[alignment] = payload["best_val"]["average"]["ate_rmse"]
+    # the same weights (same seed, one step): only the alignment differs, and 7-DoF can only lower the ATE
+    assert values["7dof"] < values["none"]

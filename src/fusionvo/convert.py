@@ -276,11 +276,10 @@ def convert_mlfvo(
 
 def main(argv: Sequence[str] | None = None) -> Path:
     """CLI: ``from=mlfvo src=DIR out=FILE variant=V [output_scale=S]``; bad input: one ``error:`` line, exit 2."""
-    try:
+    from fusionvo.utils.cli import one_line_errors
+
+    with one_line_errors():
         return convert(argv)
-    except (FileNotFoundError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        sys.exit(2)
 
 
 def convert(argv: Sequence[str] | None = None) -> Path:

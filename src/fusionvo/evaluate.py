@@ -17,7 +17,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +30,7 @@ from rich.table import Table
 
 from fusionvo.metrics.odometry import ALIGNMENTS, OdometryResult, average_summaries, kitti_odometry_metrics
 from fusionvo.trajectory import find_sequence_files, invert_affine, load_kitti_poses, sequence_name
+from fusionvo.utils.cli import CONF_DIR, one_line_errors
 
 __all__ = [
     "EvaluationResult",
@@ -321,11 +321,11 @@ def _config_value(cfg: DictConfig, key: str):
     return OmegaConf.to_container(value) if isinstance(value, ListConfig) else value
 
 
-@hydra.main(config_path="../../conf", config_name="evaluate", version_base="1.3")
+@hydra.main(config_path=str(CONF_DIR), config_name="evaluate", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    """CLI entry point: evaluate, print the table, write metrics.json and plots; one-line errors."""
+    """CLI entry point: evaluate, print the table, write metrics.json and plots; one-line errors (exit 2)."""
     console = Console()
-    try:
+    with one_line_errors():
         evaluation = evaluate_predictions(
             pred_dir=_config_value(cfg, "pred_dir"),
             gt_dir=_config_value(cfg, "gt_dir"),
@@ -335,9 +335,6 @@ def main(cfg: DictConfig) -> None:
             out_dir=cfg.out_dir,
             progress=console.is_terminal,
         )
-    except (ValueError, FileNotFoundError) as err:
-        print(f"fusionvo.evaluate: error: {err}", file=sys.stderr)
-        sys.exit(1)
     console.print(results_table(evaluation.results, cfg.alignment))
     console.print(f"wrote {evaluation.metrics_path} and {len(evaluation.plot_paths)} plots")
 

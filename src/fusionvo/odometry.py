@@ -298,6 +298,11 @@ def run_odometry(
     depth_net, pose_net, meta = load_model_checkpoint(ckpt)
     if "image_size" not in meta:
         raise ValueError(f"{ckpt}: checkpoint meta has no 'image_size' [H, W]")
+    if meta.get("depth_source", "predicted") != "predicted":
+        raise ValueError(
+            f"{ckpt}: its pose net was trained on depth_source={meta['depth_source']} (the oracle bound); "
+            f"fusionvo.odometry feeds it the depth net's prediction, which it was not trained for"
+        )
     set_precision(depth_net, precision)
     set_precision(pose_net, precision)
     out = Path(out_dir) if out_dir is not None else default_out_dir(ckpt)
@@ -372,15 +377,10 @@ def print_summary(summary: dict[str, Any]) -> None:
 
 
 def _hydra_main(cfg: Any) -> None:
-    import sys
-
     from omegaconf import OmegaConf
 
     from fusionvo.models import tune_cpu_allocator
-
-    def fail(message: str) -> None:  # bad input: one error line, exit code 2, no traceback
-        print(f"error: {message}", file=sys.stderr)
-        sys.exit(2)
+    from fusionvo.utils.cli import fail, one_line_errors
 
     for key, example in (("ckpt", "ckpt=<run_dir>/checkpoints/best.ckpt"), ("data.root", "data.root=/data/kitti")):
         if OmegaConf.is_missing(cfg, key):
@@ -388,7 +388,7 @@ def _hydra_main(cfg: Any) -> None:
     tune_cpu_allocator()
     if cfg.num_threads is not None:
         torch.set_num_threads(int(cfg.num_threads))
-    try:
+    with one_line_errors():
         summary = run_odometry(
             ckpt=cfg.ckpt,
             root=cfg.data.root,
@@ -400,16 +400,15 @@ def _hydra_main(cfg: Any) -> None:
             alignment=str(cfg.alignment),
             progress=bool(cfg.progress),
         )
-    except (FileNotFoundError, ValueError) as err:
-        fail(str(err))
     print_summary(summary)
 
 
 def main() -> None:
     import hydra
 
-    config_dir = str(Path(__file__).resolve().parents[2] / "conf")
-    hydra.main(version_base="1.3", config_path=config_dir, config_name="odometry")(_hydra_main)()
+    from fusionvo.utils.cli import CONF_DIR
+
+    hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="odometry")(_hydra_main)()
 
 
 if __name__ == "__main__":

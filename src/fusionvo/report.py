@@ -24,6 +24,8 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
+from fusionvo.utils.cli import CONF_DIR, fail, one_line_errors
+
 PAPER_ORDER: tuple[str, ...] = ("rgb", "depth", "early", "late", "middle", "mlf")
 # (metrics.json key, column title) in the paper's order; every metric is "lower is better".
 METRICS: tuple[tuple[str, str], ...] = (
@@ -702,17 +704,9 @@ def make_report(
 
 def _hydra_main(cfg: DictConfig) -> None:
     if OmegaConf.is_missing(cfg, "dir"):
-        _fail("no multirun folder given: python -m fusionvo.report DIR (or dir=DIR)")
-    try:
+        fail("no multirun folder given: python -m fusionvo.report DIR (or dir=DIR)")
+    with one_line_errors():
         make_report(cfg.dir, gt_dir=cfg.gt_dir, alignment=cfg.alignment, decimals=cfg.decimals, plots=cfg.plots)
-    except (FileNotFoundError, ValueError) as err:
-        _fail(str(err))
-
-
-def _fail(message: str) -> None:
-    """Bad input on the command line: one ``error:`` line and exit code 2, no traceback."""
-    print(f"error: {message}", file=sys.stderr)
-    sys.exit(2)
 
 
 # Hydra flags whose next argument is their value, not a positional DIR.
@@ -736,8 +730,7 @@ def main() -> None:
     import hydra
 
     sys.argv = [sys.argv[0], *_positional_to_override(sys.argv[1:])]
-    config_dir = str(Path(__file__).resolve().parents[2] / "conf")
-    hydra.main(version_base="1.3", config_path=config_dir, config_name="report")(_hydra_main)()
+    hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="report")(_hydra_main)()
 
 
 if __name__ == "__main__":

@@ -24,7 +24,8 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
+from fusionvo.utils.cli import CONF_DIR
+
 PRETRAIN_EXPERIMENT = "depth_pretrain"
 CHECKPOINT_NAME = "depth_start.ckpt"
 RECORD_NAME = "depth_start.json"

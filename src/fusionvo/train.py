@@ -30,9 +30,10 @@ from typing import Any
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
+from fusionvo.utils.cli import CONF_DIR
+
 log = logging.getLogger("fusionvo.train")
 
-CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
 # config groups of conf/ whose options are files (checked before Hydra composes, see check_overrides)
 OPTION_GROUPS = ("data", "fusion", "model", "trainer", "logger", "callbacks", "paths", "variant", "experiment",
                  "hparams_search", "hydra/launcher")
@@ -192,6 +193,7 @@ def checkpoint_meta(cfg: DictConfig) -> dict[str, Any]:
         image_size=[int(cfg.data.height), int(cfg.data.width)],
         min_depth=float(cfg.model.min_depth),
         max_depth=float(cfg.model.max_depth),
+        depth_source=str(cfg.fusion.get("depth_source", "predicted")),
     )
 
 
@@ -200,7 +202,9 @@ def build_system(cfg: DictConfig, run_dir: str | Path | None = None):
     (nets, loss, optimiser and scheduler nested), plus the run directory and the checkpoint meta."""
     from hydra.utils import instantiate
 
-    return instantiate(cfg.model, run_dir=run_dir, checkpoint_meta=checkpoint_meta(cfg))
+    # _convert_="all": plain lists and dicts, never OmegaConf containers, reach the module (its
+    # hyper-parameters are saved in every checkpoint, which torch.load(weights_only=True) must read)
+    return instantiate(cfg.model, _convert_="all", run_dir=run_dir, checkpoint_meta=checkpoint_meta(cfg))
 
 
 def _instantiate_all(section: DictConfig | None, what: str) -> list[Any]:
@@ -434,9 +438,8 @@ def _close_wandb(exit_code: int = 1) -> None:
 def run(cfg: DictConfig) -> float:
     """The Hydra task function's body: :func:`train` with the error policy of the module docstring."""
     from fusionvo.callbacks import NonFiniteLossError
-    from fusionvo.utils.run_files import write_metrics_json
-
     from fusionvo.utils.logs import route_lightning_logs
+    from fusionvo.utils.run_files import write_metrics_json
 
     route_lightning_logs()
     multirun = _is_multirun()

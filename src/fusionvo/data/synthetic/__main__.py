@@ -55,11 +55,10 @@ def parse_args(argv: list[str]) -> tuple[SyntheticConfig, Path, bool, bool]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    try:
+    from fusionvo.utils.cli import one_line_errors
+
+    with one_line_errors():
         cfg, out, force, progress = parse_args(sys.argv[1:] if argv is None else argv)
-    except (ValueError, FileNotFoundError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
     start = time.perf_counter()
     make = generate_dataset if force else ensure_synthetic_dataset
     root = make(cfg, out, progress=progress)
