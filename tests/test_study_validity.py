@@ -279,3 +279,24 @@ def test_the_depth_start_is_cached_and_remade_when_its_config_changes(tmp_path: 
                                        train=fake_train)
     assert moved == first and record["reused"]
     assert torch.load(first, weights_only=True)["state_dict"]["depth_net.w"].item() == 1.0
+
+
+def test_depth_frozen_steps_keep_the_depth_start(tiny_dataset: Path, tmp_path: Path) -> None:
+    ckpt = _one_step_checkpoint(tiny_dataset, tmp_path / "pretrain")
+    start = {k[len("depth_net."):]: v for k, v in
+             torch.load(ckpt, map_location="cpu", weights_only=False)["state_dict"].items() if k.startswith("depth_net.")}
+    moved = {}
+    for frozen in (0, 2):
+        overrides = [*tiny_train_overrides(tiny_dataset, max_steps=2), "fusion=mlf", f"model.depth_init={ckpt}",
+                     f"model.depth_frozen_steps={frozen}", "test=false", "callbacks.last_checkpoint=null",
+                     "model.log_images_every_n_steps=0", "model.ema_decay=null"]
+        cfg = compose_train(overrides, run_dir=tmp_path / f"frozen{frozen}")
+        from fusionvo.train import build_trainer
+
+        system = build_system(cfg, run_dir=tmp_path / f"frozen{frozen}")
+        from hydra.utils import instantiate
+
+        build_trainer(cfg).fit(system, datamodule=instantiate(cfg.data))
+        weights = {k: v for k, v in system.depth_net.state_dict().items() if v.is_floating_point() and "running" not in k}
+        moved[frozen] = any(not torch.equal(v.cpu(), start[k]) for k, v in weights.items())
+    assert moved == {0: True, 2: False}

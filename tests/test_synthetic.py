@@ -346,8 +346,10 @@ def test_cli_parses_overrides_and_rejects_unknown_keys(tmp_path, capsys):
     assert (paper.height, paper.width) == (192, 640)
     default, _, _, _ = parse_args([f"out={tmp_path}", f"config={repo / 'conf/data/synthetic_generator/default.yaml'}"])
     assert default == SyntheticConfig()
-    assert cli_main([f"out={tmp_path}", "num_train=-2"]) == 2
-    assert "num_train=-2" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exited:
+        cli_main([f"out={tmp_path}", "num_train=-2"])
+    assert exited.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines() == ["error: SyntheticConfig.num_train=-2: expected a count >= 0"]
 
 
 def test_ground_hits_lie_on_the_terrain_and_kerb_levels():

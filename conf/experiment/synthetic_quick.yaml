@@ -18,6 +18,11 @@ data:
   num_workers: 0
 
 fusion:
+  # λ3 of the CE regulariser at this budget (the paper's 2e-5 sits below the photometric gradient's
+  # noise on γ): with the γ learning rate below, 1e-4 exchanged 41 % of the exchangeable channels
+  # (layer 4 all, layer 3 partly, layers 1-2 none) and 1e-3 85 % (experiments/results/exchange_cpu.md).
+  # Inert for the nets without channel exchange.
+  lambda_reg: 1.0e-4
   pose_net:
     # (f(a,b) - f(b,a))/2: from scratch, a plain pose net falls into one constant rotation that, with
     # the per-pixel minimum over t-1 and t+1, explains half the forward flow; this rules it out.

@@ -44,6 +44,9 @@ exchange_lr_scale: null
 # Start the depth net from this checkpoint's depth weights (a Lightning or fusionvo checkpoint,
 # e.g. the study's cached experiment=depth_pretrain run); null: a fresh depth net.
 depth_init: null
+# No gradient into the depth net for this many first steps: from a depth start, the untrained pose
+# net's first poses would otherwise undo it.
+depth_frozen_steps: 0
 # Conv weights and activations in channels-last layout (oneDNN's and the tensor cores' native one):
 # the same numbers, a faster step (0.83x the step time at 64x192 bf16-mixed on the 2-core CPU).
 channels_last: true

@@ -62,6 +62,9 @@ class FusionVOSystem(pl.LightningModule):
             :func:`fusionvo.geometry.depth_to_disp`; needs ``data.train_depth=true``), the oracle bound.
         depth_init: a checkpoint whose depth-net weights start the depth net (a shared pretrained
             start; :func:`fusionvo.checkpoint.load_depth_init`); None: a fresh depth net.
+        depth_frozen_steps: the depth net gets no gradient for this many first optimiser steps (its
+            disparities are detached; Adam skips it). From a pretrained depth start, the untrained pose
+            net's first poses otherwise undo the start: validation abs_rel went 0.158 -> 0.57 in 139 steps.
         ema_decay: validate, select and test an exponential moving average of the nets' weights with
             this decay (:class:`fusionvo.ema.WeightEMA`); None: the weights as trained.
         select_on: the validation average (one of ``ODOMETRY_KEYS``, lower is better) that ``best_val``
@@ -92,6 +95,7 @@ class FusionVOSystem(pl.LightningModule):
         exchange_lr_scale: float | None = None,
         depth_source: str = "predicted",
         depth_init: str | Path | None = None,
+        depth_frozen_steps: int = 0,
         channels_last: bool = True,
         ema_decay: float | None = None,
         select_on: str = "t_rel",
@@ -118,6 +122,8 @@ class FusionVOSystem(pl.LightningModule):
             raise ValueError(f"model.exchange_lr_scale must be > 0 or null, got {exchange_lr_scale!r}")
         if depth_source not in DEPTH_SOURCES:
             raise ValueError(f"fusion.depth_source must be one of {DEPTH_SOURCES}, got {depth_source!r}")
+        if not isinstance(depth_frozen_steps, int) or depth_frozen_steps < 0:
+            raise ValueError(f"model.depth_frozen_steps must be an integer >= 0, got {depth_frozen_steps!r}")
         if depth_init is not None:
             load_depth_init(depth_net, depth_init)
         self.save_hyperparameters(ignore=["depth_net", "pose_net", "loss", "optimizer", "scheduler", "run_dir"])
@@ -243,6 +249,8 @@ class FusionVOSystem(pl.LightningModule):
         frames, frames_aug = batch["frames"], batch["frames_aug"]  # (B, 3, 3, H, W): t−1, t, t+1
         b = frames.shape[0]
         disps = self.predict_disparities(frames_aug)
+        if self.global_step < self.hparams.depth_frozen_steps:
+            disps = [d.detach() for d in disps]
         poses = self.snippet_poses(batch, disps[0])
         pyramid = batch.get("pyramid")
         out: LossOutput = self.loss(

@@ -204,7 +204,10 @@ def build_system(cfg: DictConfig, run_dir: str | Path | None = None):
 
     # _convert_="all": plain lists and dicts, never OmegaConf containers, reach the module (its
     # hyper-parameters are saved in every checkpoint, which torch.load(weights_only=True) must read)
-    return instantiate(cfg.model, _convert_="all", run_dir=run_dir, checkpoint_meta=checkpoint_meta(cfg))
+    try:
+        return instantiate(cfg.model, _convert_="all", run_dir=run_dir, checkpoint_meta=checkpoint_meta(cfg))
+    except Exception as err:  # Hydra wraps the constructor's error: raise that one (one line for the user)
+        raise _root_cause(err) from None
 
 
 def _instantiate_all(section: DictConfig | None, what: str) -> list[Any]:
