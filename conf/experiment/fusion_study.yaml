@@ -10,6 +10,14 @@ defaults:
 
 experiment_name: fusion_study
 
+fusion:
+  # from the study's depth start (run_study.py): λ3 1e-4 with the γ at 5e-3 exchanged 41 % (layer 4 all,
+  # layer 3 partly, layers 1-2 none) with test t_rel 12.5 (experiments/results/exchange_cpu.md)
+  lambda_reg: 1.0e-4
+
+model:
+  exchange_lr_scale: 50
+
 trainer:
   # every variant gets synthetic_quick's full 700 steps: its 16-min guard is for make train's 20-min
   # budget and cut the slower two-stream nets short (late 581, middle 580 steps in the 2026-12-13 run)

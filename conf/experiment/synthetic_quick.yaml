@@ -19,10 +19,11 @@ data:
 
 fusion:
   # λ3 of the CE regulariser at this budget (the paper's 2e-5 sits below the photometric gradient's
-  # noise on γ): with the γ learning rate below, 1e-4 exchanged 41 % of the exchangeable channels
-  # (layer 4 all, layer 3 partly, layers 1-2 none) and 1e-3 85 % (experiments/results/exchange_cpu.md).
+  # noise on γ). Fresh nets, with the γ learning rate below: 1e-3 at x30 exchanged 85 % and tested
+  # t_rel 15.9 (run ex1); 1e-4 at x50 exchanged 12-42 % but its depth net never learned (val abs_rel
+  # 0.54 throughout, test t_rel 40.5: run make_train_s5). experiments/results/exchange_cpu.md.
   # Inert for the nets without channel exchange.
-  lambda_reg: 1.0e-4
+  lambda_reg: 1.0e-3
   pose_net:
     # (f(a,b) - f(b,a))/2: from scratch, a plain pose net falls into one constant rotation that, with
     # the per-pixel minimum over t-1 and t+1, explains half the forward flow; this rules it out.
@@ -48,10 +49,9 @@ model:
     fused: true               # one fused Adam kernel over all parameters (CPU and CUDA)
   # the pose net learns at 3e-4: rotation is what t_rel punishes, and it is learned late
   pose_lr_scale: 3
-  # mlf: its channel-exchange γ learn at 5e-3. Adam moves a weight ~lr per step, so at 3e-4 no γ can
-  # fall from 1 to the 0.02 threshold in 700 steps and nothing is ever exchanged (0 % in runs G1-G8);
-  # experiments/results/exchange_cpu.md has the measured exchange and the λ3 x threshold grid.
-  exchange_lr_scale: 50
+  # mlf: its channel-exchange γ learn at 3e-3. Adam moves a weight ~lr per step, so at 3e-4 no γ can
+  # fall from 1 to the 0.02 threshold in 700 steps and nothing is ever exchanged (0 % in runs G1-G8).
+  exchange_lr_scale: 30
   # validate, select and test the average of the last few dozen steps: single checkpoints of such a
   # short run swing (val t_rel 10 -> 26 -> 14 % over 180 steps without it)
   ema_decay: 0.99
