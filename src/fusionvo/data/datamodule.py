@@ -178,8 +178,6 @@ class KittiOdometryDataModule(L.LightningDataModule):
                 raise ValueError(f"data.{key}={value!r}: expected an integer >= 1")
         if not isinstance(num_workers, int) or num_workers < 0:
             raise ValueError(f"data.num_workers={num_workers!r}: expected an integer >= 0")
-        if not isinstance(frame_stride, int) or isinstance(frame_stride, bool) or frame_stride < 1:
-            raise ValueError(f"data.frame_stride={frame_stride!r}: expected an integer >= 1")
         if not isinstance(num_scales, int) or not 1 <= num_scales <= 6:  # H, W ÷ 32 allow 6 exact halvings
             raise ValueError(f"data.num_scales={num_scales!r}: expected an integer in 1..6")
         self.root = Path(root)
@@ -332,7 +330,8 @@ class KittiOdometryDataModule(L.LightningDataModule):
         if self.load_depth and not with_depth and any(r.has_depth for r in readers):
             lacking = [r.sequence.name for r in readers if not r.has_depth]
             warnings.warn(f"{split}: sequences {lacking} have no depth/ folder; no depth_gt for this split", stacklevel=2)
-        return PairDataset(readers, with_depth=with_depth)
+        # frame t+1's depth only for the ground-truth depth source (train_depth), which feeds both frames
+        return PairDataset(readers, with_depth=with_depth, next_depth=with_depth and self.train_depth)
 
     def train_dataloader(self) -> DataLoader:
         dataset = self.train_dataset()

@@ -440,13 +440,14 @@ class PairDataset(Dataset):
     """Evaluation pairs (t, t+1) for t = 0 … N−2 of each sequence, in frame order.
 
     Item: ``frames`` (2, 3, H, W) float32, ``K`` (3, 3), ``seq``, ``seq_id``, ``index`` (t) and, with
-    ``with_depth``, ``depth_gt`` (1, H, W) metres of frame t and ``depth_gt_next`` (1, H, W) of frame
-    t+1 (0 = invalid).
+    ``with_depth``, ``depth_gt`` (1, H, W) metres of frame t (0 = invalid), and with ``next_depth`` also
+    ``depth_gt_next`` (1, H, W) of frame t+1.
     """
 
-    def __init__(self, readers: Sequence[FrameReader], with_depth: bool = False) -> None:
+    def __init__(self, readers: Sequence[FrameReader], with_depth: bool = False, next_depth: bool = False) -> None:
         self.readers = list(readers)
         self.with_depth = with_depth
+        self.next_depth = with_depth and next_depth
         if with_depth:
             _require_depth(self.readers, "with_depth=True")
         self.items = [(r, t) for r, reader in enumerate(self.readers) for t in range(len(reader) - 1)]
@@ -466,6 +467,7 @@ class PairDataset(Dataset):
         }
         if self.with_depth:
             item["depth_gt"] = torch.from_numpy(np.array(reader.depth(t), dtype=np.float32))[None]
+        if self.next_depth:
             item["depth_gt_next"] = torch.from_numpy(np.array(reader.depth(t + 1), dtype=np.float32))[None]
         return item
 

@@ -29,8 +29,7 @@ def route_lightning_logs() -> None:
             for handler in list(logger.handlers):
                 logger.removeHandler(handler)
             logger.propagate = True
-        if not any(isinstance(f, _DropAdvertising) for f in logger.filters):
-            logger.addFilter(_DropAdvertising())
+    # a filter acts on records logged to its own logger only: the tips come from rank_zero's
     rank_zero = logging.getLogger("lightning.pytorch.utilities.rank_zero")
     if not any(isinstance(f, _DropAdvertising) for f in rank_zero.filters):
         rank_zero.addFilter(_DropAdvertising())
