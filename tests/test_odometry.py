@@ -13,7 +13,7 @@ import pytest
 import torch
 from torch import nn
 
-from fusionvo.checkpoint import build_checkpoint_meta, save_model_checkpoint
+from fusionvo.checkpoint import build_checkpoint_meta, load_model_checkpoint, save_model_checkpoint
 from fusionvo.geometry import invert_transform, pose_vec_to_mat
 from fusionvo.models import DepthNet, build_pose_net
 from fusionvo.odometry import default_out_dir, infer_relative_poses, run_odometry
@@ -170,6 +170,10 @@ def test_clear_errors(checkpoint: Path, dataset: Path, tmp_path: Path) -> None:
         run_odometry(checkpoint, dataset, seqs=[5], out_dir=tmp_path / "o", progress=False)
     with pytest.raises(ValueError, match="precision='fp16'"):
         run_odometry(checkpoint, dataset, seqs=[9], precision="fp16", progress=False)
+    depth_net, pose_net, meta = load_model_checkpoint(checkpoint)
+    oracle = save_model_checkpoint(tmp_path / "oracle.ckpt", depth_net, pose_net, {**meta, "depth_source": "ground_truth"})
+    with pytest.raises(ValueError, match="trained on depth_source=ground_truth"):
+        run_odometry(oracle, dataset, seqs=[9], out_dir=tmp_path / "o2", progress=False)
     done = subprocess.run([sys.executable, "-m", "fusionvo.odometry", f"ckpt={tmp_path / 'nope.ckpt'}",
                            f"data.root={dataset}"], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert done.returncode == 2 and done.stderr.strip() == f"error: ckpt={tmp_path / 'nope.ckpt'}: checkpoint file not found"
