@@ -318,9 +318,17 @@ def resume_runs(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) ->
     proc = subprocess.Popen([sys.executable, "-m", "fusionvo.train", *overrides, f"hydra.run.dir={dirs['killed']}"],
                             cwd=base, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     last = dirs["killed"] / "checkpoints" / "last.ckpt"
+
+    def killable() -> bool:
+        # Lightning logs a step's metrics after the checkpoint callback of that step has run, so
+        # last.ckpt (step 2) appears before the loss of step 1 reaches metrics.csv: wait for both.
+        if not last.exists() or not (dirs["killed"] / "csv" / "metrics.csv").exists():
+            return False
+        return len(losses_by_step(dirs["killed"])) >= 2
+
     deadline = time.monotonic() + 240
-    while not last.exists() and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.05)
+    while not killable() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     assert proc.returncode == -signal.SIGKILL, "the run ended before it could be killed"
@@ -356,7 +364,9 @@ def test_fixed_seed_gives_identical_losses(resume_runs: dict[str, Path]) -> None
     assert len(killed) >= 2 and len(set(unbroken.values())) == 6
     for step, loss in killed.items():
         assert loss == unbroken[step], step  # bit-identical, not approximately equal
-    assert min(resumed) <= 3 and max(resumed) == 5
+    killed_at = torch.load(resume_runs["killed"] / "checkpoints" / "last.ckpt", map_location="cpu",
+                           weights_only=False)["global_step"]
+    assert min(resumed) == killed_at and max(resumed) == 5  # the resumed run logged every step after the kill
     for step, loss in resumed.items():
         assert loss == unbroken[step], step
 
