@@ -5,6 +5,9 @@ gt_dir: null        # folder with NN.txt (or poses/NN.txt) ground truth; null: <
 alignment: 7dof     # how predicted trajectories are aligned to the ground truth for the plots
 decimals: 2         # digits shown in report.md and on screen (report.csv keeps full precision)
 plots: true         # overlaid top-down trajectory plots per test sequence
+figure:             # per-frame translation error along one test sequence, hard sections shaded
+  sequence: null    # null: the last test sequence ("10")
+  variants: [rgb, mlf]
 
 defaults:
   - _self_

@@ -35,6 +35,11 @@ tune_cpu_allocator: true
 # Resume a run exactly (weights, optimiser, scheduler, loop position, RNG): a path to a Lightning
 # checkpoint, e.g. <run_dir>/checkpoints/last.ckpt.
 ckpt_path: null
+# A study run again (experiments/run_study.py): keep a job whose run dir already holds the
+# metrics.json of this very config (its config_hash), instead of training it again; a failed job is
+# kept as failed unless skip_failed=false (retry it).
+skip_completed: false
+skip_failed: true
 # train=false + ckpt_path=...: only the test stage on that checkpoint.
 train: true
 # After fit: test on the test sequences with checkpoints/best.ckpt (last.ckpt without validation)

@@ -4,6 +4,7 @@
     python experiments/run_study.py --seeds 0,1,2           # mean ± std over three seeds
     python experiments/run_study.py --quick                 # a minutes-long smoke run of the pipeline
     python experiments/run_study.py -- trainer=gpu data.root=/data/kitti   # extra Hydra overrides
+    python experiments/run_study.py --resume                # go on with the latest study of this name
     make study ARGS="--seeds 0,1,2"
 
 Steps: (0) the shared depth start (``--depth-start auto``, the default): ``experiment=depth_pretrain``
@@ -13,6 +14,11 @@ the data and its config are unchanged; every job then gets ``model.depth_init=<c
 (one job per study row of ``conf/variant/`` and seed); (2) ``python -m fusionvo.report <sweep>``; (3) copy
 ``report.md``, ``report.csv`` and ``plots/`` to ``experiments/results/<name>/`` together with
 ``study.json`` (the command, the sweep folder, the commit, the date).
+
+Resume: every job runs with ``skip_completed=true``, so a study run again on the same sweep folder
+(``--resume``: the latest one of ``--name``, or ``--sweep-dir``) keeps each job whose run directory holds
+a ``metrics.json`` of the same composed config (its ``config_hash``) and trains the others: a killed
+study loses at most the job in flight. A failed job stays failed unless ``--retry-failed``.
 """
 
 from __future__ import annotations
@@ -68,12 +74,14 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def train_command(
-    sweep_dir: Path, seeds: Sequence[int], quick: bool, extra: Sequence[str], depth_init: Path | None = None
+    sweep_dir: Path, seeds: Sequence[int], quick: bool, extra: Sequence[str], depth_init: Path | None = None,
+    retry_failed: bool = False,
 ) -> list[str]:
-    """The ``fusionvo.train`` multirun command line of the study."""
+    """The ``fusionvo.train`` multirun command line of the study (finished jobs are kept, not retrained)."""
     return [
         sys.executable, "-m", "fusionvo.train", "-m", "experiment=fusion_study",
         f"hydra.sweep.dir={sweep_dir}", f"seed={','.join(str(s) for s in seeds)}",
+        "skip_completed=true", f"skip_failed={'false' if retry_failed else 'true'}",
         *(QUICK_OVERRIDES if quick else ()), *extra,
         *([f"model.depth_init={depth_init}"] if depth_init is not None else []),
     ]
@@ -94,6 +102,12 @@ def resolve_depth_start(choice: str, quick: bool, extra: Sequence[str]) -> tuple
     summary = {key: record.get(key) for key in ("checkpoint", "fingerprint", "reused", "wall_seconds", "test_depth")}
     print(f"[study] depth start: {ckpt} ({'reused' if record['reused'] else 'trained now'})", flush=True)
     return ckpt, {**summary, "source": "experiment=depth_pretrain"}
+
+
+def latest_sweep(name: str) -> Path | None:
+    """The newest study folder ``logs/study/<name>/<date_time>`` (None when there is none)."""
+    folders = sorted(p for p in (SWEEPS / name).glob("*") if p.is_dir()) if (SWEEPS / name).is_dir() else []
+    return folders[-1] if folders else None
 
 
 def git_commit() -> str | None:
@@ -140,6 +154,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="multirun folder (default logs/study/<name>/<date_time>)")
     parser.add_argument("--results-dir", type=Path, default=None, help="default experiments/results/<name>")
     parser.add_argument("--report-only", action="store_true", help="skip training: report on --sweep-dir")
+    parser.add_argument("--resume", action="store_true",
+                        help="go on with the latest study of --name (or --sweep-dir): finished jobs are kept")
+    parser.add_argument("--retry-failed", action="store_true", help="train the jobs that failed once more")
     parser.add_argument("--dry-run", action="store_true", help="print the training command and stop")
     parser.add_argument("--depth-start", default="auto",
                         help="auto: the cached experiment=depth_pretrain checkpoint (trained if missing); "
@@ -148,15 +165,20 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     name = args.name or ("fusion_study_quick" if args.quick else "fusion_study")
     stamp = dt.datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
+    if args.resume and args.sweep_dir is None:
+        args.sweep_dir = latest_sweep(name)
+        if args.sweep_dir is None:
+            parser.error(f"--resume: no earlier study under {SWEEPS / name}")
+        print(f"[study] resuming {args.sweep_dir}", flush=True)
     sweep_dir = (args.sweep_dir or SWEEPS / name / stamp).resolve()
     results_dir = (args.results_dir or RESULTS / name).resolve()
     commit = git_commit()  # before training: a long study may outlive the checkout's HEAD
     if args.dry_run:
-        print(" ".join(train_command(sweep_dir, args.seeds, args.quick, extra)))
+        print(" ".join(train_command(sweep_dir, args.seeds, args.quick, extra, retry_failed=args.retry_failed)))
         return 0
     depth_init, depth_start = (None, None) if args.report_only else resolve_depth_start(
         args.depth_start, args.quick, extra)
-    command = train_command(sweep_dir, args.seeds, args.quick, extra, depth_init)
+    command = train_command(sweep_dir, args.seeds, args.quick, extra, depth_init, args.retry_failed)
     if args.report_only:
         if args.sweep_dir is None:
             parser.error("--report-only needs --sweep-dir")

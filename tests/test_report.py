@@ -282,10 +282,16 @@ def test_report_on_a_real_tiny_multirun(tiny_multirun: Path, tmp_path: Path) -> 
     baseline = next(row for row in table.rows if row.kind == "baseline")
     ok_job = next(m for m in jobs.values() if m["status"] == "ok")
     assert baseline.cells["avg_ate_rmse"].mean == ok_job["baseline_straight"]["average"]["ate_rmse"]
-    # ground truth found through the jobs' data.root: one overlay per test sequence
-    assert [p.name for p in result["plots"]] == [f"trajectory_{seq}.png" for seq in table.sequences]
+    # ground truth found through the jobs' data.root: one overlay per test sequence, then the
+    # per-frame error figure of the last sequence (rgb and mlf)
+    assert [p.name for p in result["plots"]] == [*(f"trajectory_{seq}.png" for seq in table.sequences),
+                                                 f"rpe_conditions_{table.sequences[-1]}.png"]
     assert not [n for n in table.notes if "no ground truth" in n]
     markdown = (sweep / "report.md").read_text()
+    # the jobs' run records: the commit they ran at, RPE per condition (the tiny set: all normal)
+    assert f"Commits: {jobs['0']['provenance']['commit'][:10]}" in markdown
+    assert "## RPE by camera condition" in markdown and "RPE t (m) normal" in markdown
+    assert "mlf (debug_nan_steps=[]) − rgb (debug_nan_steps=[]) | 1 |" in markdown  # one seed: n.d.
     assert markdown.count("| failed: ") == sum(m["status"] != "ok" for m in jobs.values())
 
 
@@ -307,6 +313,9 @@ def test_run_study_command_and_publish(study_dir: Path, tmp_path: Path) -> None:
     # the quick run must never reuse (and so re-render) the default synthetic dataset folder
     assert any(arg.startswith("data.root=") and "study_quick" in arg for arg in command)
     assert "trainer.max_steps=2" not in run_study.train_command(tmp_path, [0], quick=False, extra=[])
+    # every job keeps its finished result when the study is run again; failures only on request
+    assert "skip_completed=true" in command and "skip_failed=true" in command
+    assert "skip_failed=false" in run_study.train_command(tmp_path, [0], quick=False, extra=[], retry_failed=True)
 
     results = tmp_path / "results" / "fusion_study"
     with pytest.raises(FileNotFoundError, match="report.md not found"):
@@ -316,7 +325,8 @@ def test_run_study_command_and_publish(study_dir: Path, tmp_path: Path) -> None:
     (results / "stale.txt").write_text("from an older study")
     written = run_study.publish(study_dir, results, {"name": "fusion_study", "seeds": [0, 1]})
     assert sorted(p.relative_to(results).as_posix() for p in written) == [
-        "plots/trajectory_09.png", "plots/trajectory_10.png", "report.csv", "report.md", "study.json"]
+        "plots/rpe_conditions_10.png", "plots/trajectory_09.png", "plots/trajectory_10.png", "report.csv",
+        "report.md", "study.json"]
     assert (results / "report.md").read_text() == (study_dir / "report.md").read_text()
     assert json.loads((results / "study.json").read_text())["seeds"] == [0, 1]
     assert not (results / "stale.txt").exists()

@@ -21,7 +21,7 @@ data:
   frame_stride: 2
 
 trainer:
-  max_steps: 2400
+  max_steps: 3400
   max_time: null
   val_check_interval: 300
 
@@ -29,7 +29,7 @@ model:
   exchange_lr_scale: null   # pinned, as fusion.lambda_reg
   select_on: rpe_rot
   scheduler:
-    milestones: [1800]
+    milestones: [2600]
 
 callbacks:
   last_checkpoint:

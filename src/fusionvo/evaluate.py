@@ -9,6 +9,11 @@ of such folders (one method each), or a list of either. Prints a table of ATE RM
 and RPE per sequence and method with their average, and writes ``metrics.json`` and PNG plots
 (``plots/``) into ``out_dir`` (default: the pred_dir itself, or the common parent of several).
 
+When ``gt_dir`` is a dataset's ``<root>/poses`` folder and ``<root>/sequences/NN/conditions.json``
+exists (the synthetic set), the RPE per camera condition is reported too (``metrics.json``
+``"conditions"``, a second table) and the rpe plots shade the hard sections
+(:mod:`fusionvo.metrics.conditions`).
+
 All logic is in importable functions (:func:`evaluate_predictions`); ``main`` only parses the config.
 """
 
@@ -28,15 +33,18 @@ from rich.console import Console
 from rich.progress import track
 from rich.table import Table
 
+from fusionvo.metrics.conditions import CONDITIONS, condition_breakdown, load_frame_conditions, load_sections
 from fusionvo.metrics.odometry import ALIGNMENTS, OdometryResult, average_summaries, kitti_odometry_metrics
 from fusionvo.trajectory import find_sequence_files, invert_affine, load_kitti_poses, sequence_name
 from fusionvo.utils.cli import CONF_DIR, one_line_errors
 
 __all__ = [
     "EvaluationResult",
+    "conditions_table",
     "discover_methods",
     "evaluate_predictions",
     "load_ground_truth",
+    "load_ground_truth_conditions",
     "metrics_summary",
     "normalize_sequences",
     "results_table",
@@ -54,6 +62,8 @@ class EvaluationResult:
         out_dir: where ``metrics.json`` and ``plots/`` went (None if nothing was written).
         metrics_path: the ``metrics.json`` written, or None.
         plot_paths: the PNGs written.
+        labels: ``{seq: (M,) per-frame condition labels}`` of the sequences with a conditions.json.
+        sections: ``{seq: [(kind, start, length), ...]}`` of the same sequences.
     """
 
     results: dict[str, dict[str, OdometryResult]]
@@ -61,11 +71,13 @@ class EvaluationResult:
     out_dir: Path | None = None
     metrics_path: Path | None = None
     plot_paths: list[Path] = field(default_factory=list)
+    labels: dict[str, np.ndarray] = field(default_factory=dict)
+    sections: dict[str, list[tuple[str, int, int]]] = field(default_factory=dict)
 
     @property
     def summary(self) -> dict:
         """The JSON-ready summary (see :func:`metrics_summary`)."""
-        return metrics_summary(self.results)
+        return metrics_summary(self.results, self.labels)
 
 
 def normalize_sequences(seqs: int | str | Sequence[int | str] | None) -> list[str] | None:
@@ -145,6 +157,30 @@ def load_ground_truth(gt_dir: str | Path, seqs: Sequence[str]) -> dict[str, np.n
     return gt
 
 
+def load_ground_truth_conditions(
+    gt_dir: str | Path, gt: dict[str, np.ndarray]
+) -> tuple[dict[str, np.ndarray], dict[str, list[tuple[str, int, int]]]]:
+    """Per-frame condition labels and hard sections of the sequences that have them.
+
+    Looks for ``<gt_dir>/../sequences/NN/conditions.json`` (``gt_dir`` = a dataset's ``poses/``).
+
+    Args:
+        gt_dir: folder of the ground-truth ``NN.txt`` files.
+        gt: ``{seq: (M, 4, 4)}`` ground truth (M = frames the labels must cover).
+
+    Returns:
+        ``labels {seq: (M,)}`` and ``sections {seq: [(kind, start, length)]}``, both without the
+        sequences that have no conditions file (empty dicts for KITTI).
+    """
+    labels, sections = {}, {}
+    for seq, poses in gt.items():
+        path = Path(gt_dir).parent / "sequences" / seq / "conditions.json"
+        if path.is_file():
+            labels[seq] = load_frame_conditions(path, len(poses))
+            sections[seq] = load_sections(path)
+    return labels, sections
+
+
 def _evaluate_file(file: Path, gt: np.ndarray, alignment: str) -> OdometryResult:
     poses, frame_ids = load_kitti_poses(file)
     try:
@@ -202,7 +238,8 @@ def evaluate_predictions(
     for name, seq in jobs:
         results[name][seq] = _evaluate_file(methods[name][seq], gt[seq], alignment)
 
-    evaluation = EvaluationResult(results=results, gt=gt)
+    labels, sections = load_ground_truth_conditions(gt_dir, gt)
+    evaluation = EvaluationResult(results=results, gt=gt, labels=labels, sections=sections)
     if not write:
         return evaluation
     if out_dir is None:
@@ -212,19 +249,25 @@ def evaluate_predictions(
         )
     evaluation.out_dir = Path(out_dir)
     evaluation.out_dir.mkdir(parents=True, exist_ok=True)
-    summary = metrics_summary(results)
+    summary = metrics_summary(results, labels)
     summary.update(gt_dir=str(gt_dir), alignment=alignment, sequences=wanted)
     evaluation.metrics_path = evaluation.out_dir / "metrics.json"
     evaluation.metrics_path.write_text(json.dumps(_json_safe(summary), indent=2) + "\n")
     if plots:
-        evaluation.plot_paths = write_plots(results, gt, evaluation.out_dir / "plots", progress=progress)
+        evaluation.plot_paths = write_plots(
+            results, gt, evaluation.out_dir / "plots", progress=progress, sections=sections
+        )
     return evaluation
 
 
-def metrics_summary(results: dict[str, dict[str, OdometryResult]]) -> dict:
+def metrics_summary(
+    results: dict[str, dict[str, OdometryResult]], labels: dict[str, np.ndarray] | None = None
+) -> dict:
     """``{"methods": {method: {seq: {t_rel, r_rel, ate_rmse, rpe_trans, rpe_rot, per_length,
     num_segments}, "average": {...}}}}`` (per_length keyed by metres as strings, values
-    ``{"t_rel", "r_rel"}``)."""
+    ``{"t_rel", "r_rel"}``); with condition ``labels`` ``{seq: (M,)}`` (not empty) also
+    ``"conditions": {method: {seq: {condition: {rpe_trans, rpe_rot, pairs}}, "average": {...}}}``
+    (:func:`fusionvo.metrics.condition_breakdown`; a sequence without labels counts as all normal)."""
     methods = {}
     for name, per_seq in results.items():
         entry: dict[str, dict] = {}
@@ -236,7 +279,10 @@ def metrics_summary(results: dict[str, dict[str, OdometryResult]]) -> dict:
             }
         entry["average"] = average_summaries([r.summary() for r in per_seq.values()])
         methods[name] = entry
-    return {"methods": methods}
+    summary: dict = {"methods": methods}
+    if labels:
+        summary["conditions"] = {name: condition_breakdown(per_seq, labels) for name, per_seq in results.items()}
+    return summary
 
 
 def _json_safe(obj):
@@ -273,13 +319,32 @@ def results_table(results: dict[str, dict[str, OdometryResult]], alignment: str 
     return table
 
 
+def conditions_table(conditions: dict[str, dict[str, dict[str, dict[str, float]]]]) -> Table:
+    """A rich table of ``metrics_summary(...)["conditions"]``: RPE per method, sequence and condition."""
+    table = Table(title="RPE by camera condition")
+    for column in ("Method", "Seq", "Condition", "Pairs", "RPE (m)", "RPE (°)"):
+        table.add_column(column, justify="left" if column in ("Method", "Seq", "Condition") else "right")
+    for name, per_seq in conditions.items():
+        for k, (seq, table_of_seq) in enumerate(per_seq.items()):
+            for j, cond in enumerate(c for c in CONDITIONS if c in table_of_seq):
+                row = table_of_seq[cond]
+                table.add_row(
+                    name if k == j == 0 else "", seq if j == 0 else "", cond, str(row["pairs"]),
+                    f"{row['rpe_trans']:.3f}", f"{row['rpe_rot']:.3f}",
+                    style="bold" if seq == "average" else None,
+                )
+    return table
+
+
 def write_plots(
     results: dict[str, dict[str, OdometryResult]],
     gt: dict[str, np.ndarray],
     plot_dir: Path,
     progress: bool = False,
+    sections: dict[str, list[tuple[str, int, int]]] | None = None,
 ) -> list[Path]:
-    """Per sequence, all methods overlaid: ``trajectory_NN.png``, ``segment_errors_NN.png``, ``rpe_NN.png``."""
+    """Per sequence, all methods overlaid: ``trajectory_NN.png``, ``segment_errors_NN.png``, ``rpe_NN.png``
+    (the last with ``sections[seq]`` shaded)."""
     # Imported here: matplotlib costs import time that metrics-only callers should not pay.
     from fusionvo.plots import plot_rpe_along_sequence, plot_segment_errors, plot_trajectories
 
@@ -309,6 +374,7 @@ def write_plots(
                 {name: (r.rpe_frame_ids, r.rpe_trans_per_frame) for name, r in of_seq.items()},
                 plot_dir / f"rpe_{seq}.png",
                 title,
+                sections=(sections or {}).get(seq, ()),
             )
         )
     return paths
@@ -336,6 +402,8 @@ def main(cfg: DictConfig) -> None:
             progress=console.is_terminal,
         )
     console.print(results_table(evaluation.results, cfg.alignment))
+    if evaluation.labels:
+        console.print(conditions_table(evaluation.summary["conditions"]))
     console.print(f"wrote {evaluation.metrics_path} and {len(evaluation.plot_paths)} plots")
 
 

@@ -3,23 +3,31 @@
 - :func:`plot_trajectories`: top-down x-z paths, ground truth against one or several methods (paper Fig. 4).
 - :func:`plot_segment_errors`: t_rel and r_rel against sub-sequence length.
 - :func:`plot_rpe_along_sequence`: relative translation error of consecutive frames along the
-  sequence (paper Fig. 3).
+  sequence (paper Fig. 3), the hard sections of the sequence (over-exposure, low light, repetitive
+  texture) shaded.
 - :func:`plot_gamma_histograms`: the BN scaling factors γ of every channel-exchange layer per stream,
   with the exchange threshold (the paper's analysis of γ).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-__all__ = ["plot_gamma_histograms", "plot_rpe_along_sequence", "plot_segment_errors", "plot_trajectories"]
+__all__ = [
+    "SECTION_COLORS",
+    "plot_gamma_histograms",
+    "plot_rpe_along_sequence",
+    "plot_segment_errors",
+    "plot_trajectories",
+]
 
 _DPI = 110
+SECTION_COLORS: dict[str, str] = {"overexposed": "gold", "low_light": "tab:purple", "repetitive": "tab:green"}
 
 
 def _save(fig: Figure, path: str | Path) -> Path:
@@ -89,21 +97,36 @@ def plot_segment_errors(
 
 
 def plot_rpe_along_sequence(
-    errors: Mapping[str, tuple[np.ndarray, np.ndarray]], path: str | Path, title: str = ""
+    errors: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    path: str | Path,
+    title: str = "",
+    sections: Sequence[tuple[str, int, int]] = (),
 ) -> Path:
     """Relative translation error of consecutive frames against the frame index, per method.
+
+    Each hard section is shaded (one ``axvspan`` over frames ``start .. start + length``) in the
+    colour of its kind (:data:`SECTION_COLORS`), with one legend entry per kind. Every span carries
+    the matplotlib ``gid`` ``"section-<i>-<kind>"`` (i = its position in ``sections``), which an SVG
+    output (``path`` ending in ``.svg``) keeps as the element id: a test can count the shaded spans.
 
     Args:
         errors: ``{name: (frame_ids (K,), translation error (K,) m)}``
             (``OdometryResult.rpe_frame_ids``, ``.rpe_trans_per_frame``).
-        path: output PNG.
+        path: output image (PNG; any format matplotlib writes).
         title: figure title.
+        sections: ``[(kind, start frame, length in frames), ...]``
+            (:func:`fusionvo.metrics.load_sections`); ``()`` shades nothing.
 
     Returns:
-        The PNG path.
+        The image path.
     """
     fig = Figure(figsize=(10, 3.5))
     ax = fig.add_subplot()
+    shaded: set[str] = set()
+    for i, (kind, start, length) in enumerate(sections):
+        ax.axvspan(start, start + length, color=SECTION_COLORS.get(kind, "tab:gray"), alpha=0.18, linewidth=0,
+                   label=None if kind in shaded else kind.replace("_", " "), gid=f"section-{i}-{kind}")
+        shaded.add(kind)
     for name, (frames, trans) in errors.items():
         ax.plot(frames, trans, linewidth=0.8, label=name)
     ax.set_xlabel("Frame")

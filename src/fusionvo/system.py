@@ -26,7 +26,7 @@ from fusionvo.checkpoint import EMA_KEY, load_depth_init
 from fusionvo.ema import WeightEMA
 from fusionvo.geometry import depth_to_disp, disp_to_depth, invert_transform, pose_vec_to_mat
 from fusionvo.losses import LossOutput, SelfSupervisedLoss
-from fusionvo.metrics import DepthMetric, OdometryMetric
+from fusionvo.metrics import DepthMetric, OdometryMetric, condition_breakdown
 from fusionvo.models import exchange_summary, packed
 from fusionvo.trajectory import invert_affine, save_kitti_poses
 from fusionvo.utils.media import colorize_disparity, log_images, to_uint8_image
@@ -146,6 +146,10 @@ class FusionVOSystem(pl.LightningModule):
         self.last_step_skipped: bool | None = None  # read by fusionvo.callbacks.NonFiniteLossGuard
         self.test_results: dict[str, dict[str, float]] | None = None
         self.test_depth_results: dict[str, float] | None = None
+        # {seq: {condition: {rpe_trans, rpe_rot, pairs}}, "average": ...} (fusionvo.metrics.conditions)
+        self.test_conditions: dict[str, dict[str, dict[str, float]]] | None = None
+        self._test_labels: dict[str, np.ndarray] = {}  # per-frame condition labels of the test sequences
+        self._test_sections: dict[str, list[tuple[str, int, int]]] = {}  # their hard sections (plots)
         self.test_exchange: dict[str, Any] | None = None  # channel exchange of the tested weights
         self.ema: WeightEMA | None = None  # built at the first optimiser step (on the final device)
         self._ema_to_load: dict[str, Any] | None = None  # from a resumed checkpoint
@@ -370,6 +374,9 @@ class FusionVOSystem(pl.LightningModule):
             self.val_depth = DepthMetric(max_depth=80.0).to(self.device)
         if stage == "test":
             self.test_odometry = self._odometry_metric(datamodule, "test")
+            if hasattr(datamodule, "frame_conditions"):
+                self._test_labels = datamodule.frame_conditions("test")
+                self._test_sections = datamodule.condition_sections("test")
             self.test_depth = DepthMetric(max_depth=80.0).to(self.device)
 
     def on_validation_start(self) -> None:
@@ -471,6 +478,7 @@ class FusionVOSystem(pl.LightningModule):
             return
         results = self._compute_odometry(self.test_odometry, "test")
         self.test_results = results
+        self.test_conditions = condition_breakdown(self.test_odometry.results, self._test_labels)
         self._log_odometry("test", results)
         self.test_depth_results = self._log_depth("test", self.test_depth)
         self.test_exchange = exchange_summary(self.pose_net.exchange_counts())
@@ -563,7 +571,8 @@ class FusionVOSystem(pl.LightningModule):
                 plots.plot_segment_errors({name: result.per_length}, plot_dir / f"segment_errors_{seq}.png",
                                           title=f"Sequence {seq}")
             plots.plot_rpe_along_sequence({name: (result.rpe_frame_ids, result.rpe_trans_per_frame)},
-                                          plot_dir / f"rpe_{seq}.png", title=f"Sequence {seq}")
+                                          plot_dir / f"rpe_{seq}.png", title=f"Sequence {seq}",
+                                          sections=self._test_sections.get(seq, ()))
         self._write_gamma_histograms()
 
     def _write_gamma_histograms(self) -> None:

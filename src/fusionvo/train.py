@@ -18,6 +18,7 @@ job is recorded the same way and returns NaN, and the other jobs go on.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import os
@@ -31,6 +32,7 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from fusionvo.utils.cli import CONF_DIR
+from fusionvo.utils.dashboards import job_hparams, log_study_summary  # also registers ${study_group:}
 
 log = logging.getLogger("fusionvo.train")
 
@@ -278,12 +280,38 @@ def _is_rank_zero() -> bool:
 
 
 def _summary_header(cfg: DictConfig) -> dict[str, Any]:
+    from fusionvo.utils.provenance import config_hash, provenance
+
     return {
         "fusion": cfg.fusion.get("name") if cfg.get("fusion") else None,
         "variant": cfg.get("variant_name"),
         "seed": cfg.get("seed"),
         "experiment": cfg.get("experiment_name"),
+        "config_hash": config_hash(cfg),
+        "provenance": provenance(),
     }
+
+
+def completed_record(cfg: DictConfig) -> dict[str, Any] | None:
+    """``skip_completed``: the run dir's ``metrics.json`` when it records this very config as done.
+
+    Done means status ``ok``, or ``failed`` while ``skip_failed`` is on (a failed job is retried
+    only on request); a record of another config, or none (a job killed in flight), means: run it.
+    """
+    from fusionvo.utils.provenance import config_hash
+    from fusionvo.utils.run_files import METRICS_FILE
+
+    path = Path(cfg.paths.output_dir) / METRICS_FILE
+    if not cfg.get("skip_completed", False) or not path.is_file():
+        return None
+    try:
+        record = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return None
+    done = {"ok", "failed"} if cfg.get("skip_failed", True) else {"ok"}
+    if not isinstance(record, dict) or record.get("status") not in done or record.get("config_hash") != config_hash(cfg):
+        return None
+    return record
 
 
 def configure_cpu_allocator(cfg: DictConfig) -> None:
@@ -304,7 +332,11 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     import lightning.pytorch as pl
     from hydra.utils import instantiate
 
-    from fusionvo.utils.run_files import straight_motion_baseline, write_metrics_json
+    from fusionvo.utils.run_files import (
+        straight_motion_baseline,
+        straight_motion_conditions,
+        write_metrics_json,
+    )
 
     run_dir = Path(cfg.paths.output_dir)
     configure_cpu_allocator(cfg)
@@ -349,9 +381,14 @@ def train(cfg: DictConfig) -> dict[str, Any]:
         payload["baseline_straight"] = straight_motion_baseline(
             datamodule.gt_poses("test"), alignment=system.hparams.alignment
         )
+        payload["test_conditions"] = system.test_conditions
+        payload["baseline_straight_conditions"] = straight_motion_conditions(
+            datamodule.gt_poses("test"), datamodule.frame_conditions("test"), alignment=system.hparams.alignment
+        )
     if trainer.is_global_zero:
         write_metrics_json(run_dir, payload)
         print_results(payload)
+        log_study_summary(trainer.loggers, job_hparams(cfg), payload, step=trainer.global_step)
     _finish_loggers(trainer)
     return payload
 
@@ -448,6 +485,11 @@ def run(cfg: DictConfig) -> float:
     multirun = _is_multirun()
     try:
         validate_config(cfg)
+        kept = completed_record(cfg)
+        if kept is not None:
+            log.info("skip_completed: %s already holds this job's %s result: kept, not trained again",
+                     cfg.paths.output_dir, kept["status"])
+            return objective(kept, cfg.optimized_metric)
         payload = train(cfg)
     except Exception as raised:  # every failure is recorded; a multirun goes on with its next job
         err = _root_cause(raised)

@@ -31,6 +31,7 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
 from fusionvo.data.augment import AugmentConfig, apply_color_jitter, build_pyramid
 from fusionvo.data.kitti import FrameReader, PairDataset, SnippetDataset, check_root, load_sequence
+from fusionvo.metrics.conditions import load_frame_conditions, load_sections
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +41,7 @@ KITTI_SPLITS: dict[str, list[str]] = {
     "val": [],
     "test": ["09", "10"],
 }
+CONDITIONS_FILE = "conditions.json"  # per sequence folder, written by the synthetic generator
 MIN_FRAMES = {"train": 3, "val": 2, "test": 2}  # one snippet (t−1, t, t+1) / one pair (t, t+1)
 
 
@@ -234,6 +236,21 @@ class KittiOdometryDataModule(L.LightningDataModule):
     def gt_poses(self, split: str) -> dict[str, np.ndarray]:
         """Ground-truth camera-to-world poses (N, 4, 4) of the split's sequences that have a poses file."""
         return {r.sequence.name: r.sequence.poses for r in self._load_split(split) if r.sequence.poses is not None}
+
+    def frame_conditions(self, split: str) -> dict[str, np.ndarray]:
+        """Per-frame camera condition labels ``{seq: (N,) labels}`` of the split's sequences.
+
+        From ``sequences/NN/conditions.json`` (the synthetic set); a sequence without one (KITTI) is
+        all ``"normal"``. See :mod:`fusionvo.metrics.conditions`.
+        """
+        return {
+            r.sequence.name: load_frame_conditions(r.sequence.folder / CONDITIONS_FILE, len(r))
+            for r in self._load_split(split)
+        }
+
+    def condition_sections(self, split: str) -> dict[str, list[tuple[str, int, int]]]:
+        """Hard sections ``{seq: [(kind, start, length), ...]}`` of the split's sequences ([] without a file)."""
+        return {r.sequence.name: load_sections(r.sequence.folder / CONDITIONS_FILE) for r in self._load_split(split)}
 
     def _load_split(self, split: str) -> list[FrameReader]:
         if split in self._split_readers:

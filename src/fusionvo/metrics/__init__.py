@@ -1,5 +1,13 @@
-"""Evaluation metrics: KITTI odometry (t_rel, r_rel, ATE, RPE) and monocular depth, NumPy + torchmetrics."""
+"""Evaluation metrics: KITTI odometry (t_rel, r_rel, ATE, RPE), RPE per camera condition and monocular depth, NumPy + torchmetrics."""
 
+from fusionvo.metrics.conditions import (
+    CONDITIONS,
+    average_by_condition,
+    condition_breakdown,
+    load_frame_conditions,
+    load_sections,
+    rpe_by_condition,
+)
 from fusionvo.metrics.depth import DEPTH_METRIC_KEYS, DepthMetric, depth_errors_per_image, depth_metrics
 from fusionvo.metrics.odometry import (
     ALIGNMENTS,
@@ -17,6 +25,7 @@ from fusionvo.metrics.odometry import (
 
 __all__ = [
     "ALIGNMENTS",
+    "CONDITIONS",
     "DEPTH_METRIC_KEYS",
     "SEGMENT_LENGTHS",
     "SUMMARY_KEYS",
@@ -24,11 +33,16 @@ __all__ = [
     "OdometryMetric",
     "OdometryResult",
     "align_trajectory",
+    "average_by_condition",
     "average_summaries",
+    "condition_breakdown",
     "depth_errors_per_image",
     "depth_metrics",
     "kitti_odometry_metrics",
+    "load_frame_conditions",
+    "load_sections",
     "rotation_angle",
+    "rpe_by_condition",
     "travelled_distance",
     "umeyama",
 ]

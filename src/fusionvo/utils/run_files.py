@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from fusionvo.metrics import average_summaries, kitti_odometry_metrics
+from fusionvo.metrics import OdometryResult, average_summaries, condition_breakdown, kitti_odometry_metrics
 from fusionvo.trajectory import chain_relative_poses, relative_poses
 
 METRICS_FILE = "metrics.json"
@@ -44,14 +44,34 @@ def straight_motion_baseline(gt_poses: Mapping[str, np.ndarray], alignment: str 
     Evaluated exactly like the predictions (same alignment), so a model that cannot beat it has
     learnt no motion beyond the average speed.
     """
-    if not gt_poses:
-        raise ValueError("straight_motion_baseline: no ground-truth sequences given")
-    results = {
-        seq: kitti_odometry_metrics(straight_motion_trajectory(gt), gt, alignment).summary()
-        for seq, gt in sorted(gt_poses.items())
-    }
+    results = {seq: result.summary() for seq, result in _straight_motion_results(gt_poses, alignment).items()}
     results["average"] = average_summaries(list(results.values()))
     return results
+
+
+def straight_motion_conditions(
+    gt_poses: Mapping[str, np.ndarray], labels: Mapping[str, np.ndarray], alignment: str = "7dof"
+) -> dict[str, dict]:
+    """The RPE per camera condition of :func:`straight_motion_trajectory`, per sequence and averaged.
+
+    Args:
+        gt_poses: ``{seq: (M, 4, 4)}`` ground-truth poses.
+        labels: ``{seq: (M,) per-frame condition labels}`` (a sequence not in it is all normal).
+
+    Returns:
+        ``{seq: {condition: {rpe_trans, rpe_rot, pairs}}, ..., "average": {...}}``
+        (:func:`fusionvo.metrics.condition_breakdown`).
+    """
+    return condition_breakdown(_straight_motion_results(gt_poses, alignment), labels)
+
+
+def _straight_motion_results(gt_poses: Mapping[str, np.ndarray], alignment: str) -> dict[str, OdometryResult]:
+    if not gt_poses:
+        raise ValueError("straight_motion_baseline: no ground-truth sequences given")
+    return {
+        seq: kitti_odometry_metrics(straight_motion_trajectory(gt), gt, alignment)
+        for seq, gt in sorted(gt_poses.items())
+    }
 
 
 def _json_safe(value: Any) -> Any:

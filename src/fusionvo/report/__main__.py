@@ -1,0 +1,5 @@
+"""``python -m fusionvo.report DIR``."""
+
+from fusionvo.report.cli import main
+
+main()

@@ -1,0 +1,147 @@
+"""The study's uncertainty: t-intervals, paired differences and RPE per condition, on hand-made records."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fusionvo.report import build_table, collect_runs, comparisons, condition_table, make_report, t_quantile
+from fusionvo.report.stats import mean_interval, paired_difference
+
+T2 = 4.302652729911275  # t(0.975, df=2)
+# test-average t_rel of three seeds per variant: hand-picked so that every case below is exact
+T_REL = {"rgb": (10.0, 12.0, 14.0), "mlf": (8.0, 9.0, 13.0), "early": (7.0, 9.0, 11.0),
+         "mlf exchange=none": (9.0, 10.0, 14.0)}
+CONDITION_RPE = {"normal": 0.10, "overexposed": 0.40, "low_light": 0.30}  # + 0.01 per seed
+
+
+@pytest.mark.parametrize(("df", "expected"), [(1, 12.7062047), (2, T2), (3, 3.1824463), (9, 2.2621572),
+                                              (29, 2.0452296)])
+def test_t_quantile_matches_the_tables(df: int, expected: float) -> None:
+    assert t_quantile(df) == pytest.approx(expected, abs=1e-6)
+
+
+def test_mean_interval_of_three_seeds() -> None:
+    interval = mean_interval([10.0, 12.0, 14.0])
+    assert (interval.mean, interval.std, interval.n) == (12.0, 2.0, 3)
+    half = T2 * 2.0 / math.sqrt(3)
+    assert interval.low == pytest.approx(12.0 - half) and interval.high == pytest.approx(12.0 + half)
+    single = mean_interval([5.0])
+    assert single.std is None and single.low is None and single.contains_zero
+
+
+def test_paired_difference_pairs_by_seed() -> None:
+    rgb = dict(enumerate(T_REL["rgb"]))
+    mlf = dict(enumerate(T_REL["mlf"]))  # differences -2, -3, +(-1): mean -2, std 1
+    found = paired_difference(mlf, rgb)
+    assert found is not None and found.seeds == (0, 1, 2)
+    assert found.interval.mean == pytest.approx(-2.0) and found.interval.std == pytest.approx(1.0)
+    assert found.interval.high == pytest.approx(-2.0 + T2 / math.sqrt(3))  # 0.484 > 0: not distinguishable
+    assert not found.distinguishable
+    early = paired_difference(dict(enumerate(T_REL["early"])), rgb)  # -3 for every seed
+    assert early.interval.std == 0.0 and early.distinguishable
+    # only the seeds both rows ran are paired
+    partial = paired_difference({0: 1.0, 1: 2.0, 5: 9.0}, {0: 0.0, 1: 0.5, 2: 7.0})
+    assert partial.seeds == (0, 1) and partial.interval.mean == pytest.approx(1.25)
+    assert paired_difference({0: 1.0}, {1: 1.0}) is None
+
+
+def _write_job(root: Path, num: int, variant: str, seed: int) -> None:
+    job = root / str(num)
+    job.mkdir(parents=True)
+    t_rel = T_REL[variant][seed]
+    average = {"ate_rmse": 2 * t_rel, "t_rel": t_rel, "r_rel": 1.0, "rpe_trans": 0.2, "rpe_rot": 0.3}
+    conditions = {c: {"rpe_trans": v + 0.01 * seed, "rpe_rot": 10 * v, "pairs": 10} for c, v in CONDITION_RPE.items()}
+    straight = {c: {"rpe_trans": 0.17, "rpe_rot": 0.5, "pairs": 10} for c in CONDITION_RPE}
+    metrics = {"fusion": variant.split()[0], "variant": variant, "seed": seed, "status": "ok", "error": None,
+               "test": {"09": average, "average": average},
+               "baseline_straight": {"09": average, "average": average},
+               "test_conditions": {"09": conditions, "average": conditions},
+               "baseline_straight_conditions": {"09": straight, "average": straight},
+               "provenance": {"commit": "abcdef0123456789", "dirty": seed == 2}}
+    (job / "metrics.json").write_text(json.dumps(metrics))
+
+
+@pytest.fixture()
+def three_seed_study(tmp_path: Path) -> Path:
+    num = 0
+    for variant in T_REL:
+        for seed in range(3):
+            _write_job(tmp_path / "sweep", num, variant, seed)
+            num += 1
+    return tmp_path / "sweep"
+
+
+def test_every_variant_is_compared_with_rgb_and_mlf_with_its_ablation(three_seed_study: Path) -> None:
+    table = build_table(collect_runs(three_seed_study))
+    found = {c.label: c for c in comparisons(table)}
+    assert set(found) == {"early − rgb", "mlf − rgb", "mlf − mlf exchange=none", "mlf exchange=none − rgb"}
+    ablation = found["mlf − mlf exchange=none"].differences["t_rel"]  # -1, -1, -1
+    assert ablation.interval.mean == pytest.approx(-1.0) and ablation.distinguishable
+    assert found["mlf − rgb"].differences["ate_rmse"].interval.mean == pytest.approx(-4.0)
+    rgb = next(row for row in table.rows if row.label == "rgb")
+    cell = rgb.cells["avg_t_rel"]
+    assert (cell.mean, cell.n) == (12.0, 3) and cell.high == pytest.approx(12.0 + T2 * 2 / math.sqrt(3))
+
+
+def test_condition_table_averages_seeds_per_condition(three_seed_study: Path) -> None:
+    present, rows = condition_table(build_table(collect_runs(three_seed_study)))
+    assert present == ["normal", "overexposed", "low_light"]  # repetitive: no pair in these runs
+    mlf = next(r for r in rows if r.label == "mlf")
+    assert mlf.n == 3
+    assert mlf.cells[("rpe_trans", "overexposed")].mean == pytest.approx(0.41)  # 0.40 + 0.01·mean(0, 1, 2)
+    assert mlf.cells[("rpe_rot", "low_light")].mean == pytest.approx(3.0)
+    assert rows[-1].label == "straight (baseline)" and rows[-1].cells[("rpe_trans", "normal")].mean == 0.17
+
+
+def test_report_prints_intervals_differences_conditions_and_commits(three_seed_study: Path) -> None:
+    make_report(three_seed_study, plots=False, quiet=True)
+    markdown = (three_seed_study / "report.md").read_text()
+    half = T2 / math.sqrt(3)
+    assert f"| mlf − rgb | 3 | {-4.0:.2f} [{-4 - 2 * half:.2f}, {-4 + 2 * half:.2f}] n.d. |" in markdown
+    assert f"| early − rgb | 3 | {-6.0:.2f} [-6.00, -6.00] | {-3.0:.2f} [-3.00, -3.00] |" in markdown
+    assert "not distinguishable" in markdown and "t(0.975, n−1)" in markdown
+    assert "Commits: abcdef0123 (8 jobs); abcdef0123 (dirty) (4 jobs)." in markdown
+    assert "| mlf | 3 | 0.110 ± 0.010 | 0.410 ± 0.010 | 0.310 ± 0.010 |" in markdown
+    import csv
+
+    with open(three_seed_study / "report.csv", newline="") as handle:
+        rgb = next(r for r in csv.DictReader(handle) if r["label"] == "rgb")
+    assert float(rgb["avg_t_rel_ci_low"]) == pytest.approx(12.0 - 2 * half)
+
+
+def test_condition_figure_names_the_shaded_sections(tmp_path: Path) -> None:
+    from fusionvo.report.figures import plot_condition_errors
+
+    data = tmp_path / "data"
+    n = 40
+    gt = np.tile(np.eye(4), (n, 1, 1))
+    gt[:, 2, 3] = np.arange(n) * 1.0
+    (data / "poses").mkdir(parents=True)
+    np.savetxt(data / "poses" / "10.txt", gt[:, :3].reshape(n, 12))
+    labels = ["normal"] * n
+    labels[10:15] = ["overexposed"] * 5
+    labels[25:30] = ["low_light"] * 5
+    sections = [{"kind": "overexposed", "start": 10, "length": 5}, {"kind": "low_light", "start": 25, "length": 5}]
+    (data / "sequences" / "10").mkdir(parents=True)
+    (data / "sequences" / "10" / "conditions.json").write_text(json.dumps({"sections": sections, "label": labels}))
+    sweep = tmp_path / "sweep"
+    for num, variant in enumerate(("rgb", "mlf")):
+        job = sweep / str(num)
+        (job / "trajectories").mkdir(parents=True)
+        noisy = gt.copy()
+        noisy[:, 0, 3] = 0.05 * (num + 1) * np.sin(np.arange(n))
+        np.savetxt(job / "trajectories" / "10.txt", noisy[:, :3].reshape(n, 12))
+        (job / "config.yaml").write_text(f"data:\n  root: {data}\nseed: 0\n")
+        average = {"ate_rmse": 1.0, "t_rel": 1.0, "r_rel": 1.0, "rpe_trans": 0.1, "rpe_rot": 0.1}
+        (job / "metrics.json").write_text(json.dumps({"fusion": variant, "seed": 0, "status": "ok",
+                                                       "test": {"10": average, "average": average}}))
+    table = build_table(collect_runs(sweep))
+    path, caption, warnings = plot_condition_errors(table, tmp_path / "plots")
+    assert path == tmp_path / "plots" / "rpe_conditions_10.png" and path.stat().st_size > 10_000
+    assert caption.endswith("shaded hard sections (frames): overexposed 10–14, low_light 25–29.")
+    assert "rgb, mlf" in caption and not warnings
