@@ -30,6 +30,7 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/pose_inference.py
+	$(BIN)/python benchmarks/pose_nets.py
 	$(BIN)/python benchmarks/train_throughput.py
 	$(BIN)/python benchmarks/data_throughput.py
 	$(BIN)/python benchmarks/eval_speed.py

@@ -1,24 +1,31 @@
-"""CPU inference speed of the six pose nets and the depth net at 192×640, batch 1, fp32 and bf16.
+"""CPU inference per frame pair, mlf pose net + depth net: plain modules vs frozen vs torch.compile.
 
-    .venv/bin/python benchmarks/pose_inference.py [--iters 20] [--warmup 3] [--no-tune-allocator]
-    .venv/bin/python benchmarks/pose_inference.py --only trained --checkpoint RUN/checkpoints/best.ckpt
+    .venv/bin/python benchmarks/pose_inference.py [--path plain|frozen|compile|all] [--iters 10]
+        [--warmup 2] [--sizes 64x192,192x640] [--precisions fp32,autocast,bf16] [--batch 1]
 
-Prints the median ms per pair (torch.inference_mode), the bf16/fp32 relative difference of the output,
-one mlf training step (batch 4, forward + backward), the parameter counts, and the ratios against the
-targets of this 2-core machine: mlf fp32 ≤ 85 ms (the authors' implementation: ~120 ms), mlf bf16 ≤ 40 ms
-with the pose within 2 % of fp32, depth net bf16 ≤ 25 ms.
+One pair = the depth net on one frame + the mlf pose net on one pair (``--batch`` pairs per call,
+figures per pair): what ``fusionvo.odometry`` spends per pair, the depth net running once per frame.
 
-Numerics: the nets are conditioned like trained ones before timing: residual branches damped (bn2 γ = 0.2),
-batch-norm statistics calibrated on a few frames, and for mlf 20 % of every exchangeable half set below
-the exchange threshold, so the channel-exchange path really runs. At random init a ResNet is chaotic
-(rounding only the input to bf16 moves its fp32 output by 2-4 %); the undamped figure is printed too.
-``--checkpoint`` adds the figure that matters in use: a TRAINED pose net (and its depth net) on real
-frame pairs of a KITTI-format root, bf16 against fp32, at the checkpoint's own resolution.
+Paths (``--path``, default all three in one run):
+  plain    the modules as trained, eval mode (what validation and the test stage run)
+  frozen   ``fusionvo.models.freeze`` copies: batch norms folded into the convs, exchanges fixed
+  compile  ``torch.compile`` of the frozen copies (the first calls compile: not timed)
+
+Precisions: ``fp32`` (channels-last fp32 weights), ``autocast`` (the same weights under
+``torch.autocast("cpu", bfloat16)``: what a ``bf16-mixed`` test stage runs), ``bf16`` (channels-last
+bf16 weights, ``set_precision(net, "bf16")``: ``fusionvo.odometry precision=bf16``).
+
+Every (path, precision) of one size is timed round-robin in one process (one child process per size):
+a change of load on a busy machine then hits every variant alike, so the ratios to ``plain`` (same size
+and precision) hold better than the absolute figures. ``diff``: relative L2 difference of the pose
+vector to ``plain`` of the same precision. The nets are conditioned as trained ones: residual branches
+damped, batch-norm statistics calibrated, 20 % of every exchangeable half of channels exchanged.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import statistics
@@ -33,333 +40,161 @@ import torch.nn as nn
 from rich.console import Console
 from rich.table import Table
 
-from fusionvo.models import POSE_NETS, DepthNet, build_pose_net, set_precision, tune_cpu_allocator
+from fusionvo.models import DepthNet, build_pose_net, freeze, set_precision, tune_cpu_allocator
+from pose_nets import others_share  # sibling script: the CPU share of other processes
 
-HEIGHT, WIDTH = 192, 640
-TARGETS_MS = {("mlf", "fp32"): 85.0, ("mlf", "bf16"): 40.0, ("depth net", "bf16"): 25.0}
-TARGET_MLF_BF16_REL = 0.02
-console = Console(width=130)
-
-
-WAIT_IDLE_S = 0.0  # --wait-idle
-OTHERS: list[float] = []  # other processes' CPU share during each timed block
+PATHS = ("plain", "frozen", "compile")
+PRECISIONS = ("fp32", "autocast", "bf16")
+console = Console(width=120)
 
 
-def _cpu_jiffies() -> tuple[int, int] | None:
-    """(busy, total) jiffies of the whole machine from /proc/stat, or None off Linux.
-
-    Busy includes the hypervisor's steal time (CPU taken by other guests).
-    """
-    try:
-        fields = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:9]]
-    except (OSError, ValueError):
-        return None
-    return sum(fields) - fields[3] - fields[4], sum(fields)
-
-
-def _own_cpu_s() -> float:
-    t = os.times()
-    return t.user + t.system
-
-
-def others_share(fn: Callable[[], object]) -> tuple[object, float]:
-    """Run ``fn``; also return the share of the machine's CPU used by OTHER processes meanwhile."""
-    before, own = _cpu_jiffies(), _own_cpu_s()
-    result = fn()
-    after, own = _cpu_jiffies(), _own_cpu_s() - own
-    if before is None or after is None or after[1] == before[1]:
-        return result, float("nan")
-    hz = os.sysconf("SC_CLK_TCK")
-    busy, total = (after[0] - before[0]) / hz, (after[1] - before[1]) / hz
-    return result, max(0.0, (busy - own) / total)
-
-
-def wait_until_idle() -> None:
-    """With --wait-idle S: wait (up to S seconds) until other processes use < 10 % of the CPUs."""
-    deadline = time.monotonic() + WAIT_IDLE_S
-    while time.monotonic() < deadline:
-        _, share = others_share(lambda: time.sleep(1.0))
-        if not share >= 0.10:
-            return
-
-
-def timings_ms(fn: Callable[[], object], iters: int, warmup: int) -> list[float]:
-    wait_until_idle()
-
-    def run() -> list[float]:
-        for _ in range(warmup):
-            fn()
-        times = []
-        for _ in range(iters):
-            start = time.perf_counter()
-            fn()
-            times.append(1000 * (time.perf_counter() - start))
-        return times
-
-    times, share = others_share(run)
-    OTHERS.append(share)
-    return times
-
-
-def median_ms(fn: Callable[[], object], iters: int, warmup: int) -> float:
-    return statistics.median(timings_ms(fn, iters, warmup))
-
-
-def frames(batch: int, seed: int = 0) -> tuple[torch.Tensor, ...]:
+def frames(batch: int, height: int, width: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Smooth random images ``(batch, 3, H, W)`` in [0, 1]: the targets and the sources of the pairs."""
     g = torch.Generator().manual_seed(seed)
-    low = torch.rand(batch, 8, HEIGHT // 8, WIDTH // 8, generator=g)
-    img = nn.functional.interpolate(low, size=(HEIGHT, WIDTH), mode="bilinear", align_corners=False)
-    return img[:, 0:3], img[:, 3:6], img[:, 6:7] * 0.5 + 0.05, img[:, 7:8] * 0.5 + 0.05
+    low = torch.rand(batch, 6, height // 8, width // 8, generator=g)
+    img = nn.functional.interpolate(low, size=(height, width), mode="bilinear", align_corners=False)
+    return img[:, :3].contiguous(), img[:, 3:].contiguous()
 
 
-def condition(net: nn.Module, run: Callable[[nn.Module], object], damp: bool = True) -> None:
+def condition(depth_net: nn.Module, pose_net: nn.Module, height: int, width: int) -> None:
     """Damped residual branches, calibrated BN statistics, some exchanged channels (see module doc)."""
     with torch.no_grad():
-        for module in net.modules():
-            if damp and hasattr(module, "bn2"):
-                for bn in module.bn2.modules():
-                    if isinstance(bn, nn.BatchNorm2d):
-                        bn.weight.fill_(0.2)
-        for scales in getattr(net, "exchangeable_bn_scales", list)():
+        for net in (depth_net, pose_net):
+            for module in net.modules():
+                if hasattr(module, "bn2"):
+                    for bn in module.bn2.modules():
+                        if isinstance(bn, nn.BatchNorm2d):
+                            bn.weight.fill_(0.2)
+            for module in net.modules():
+                if isinstance(module, nn.BatchNorm2d):
+                    module.reset_running_stats()
+                    module.momentum = None
+        for scales in pose_net.exchangeable_bn_scales():
             scales[: max(1, scales.numel() // 5)] = 0.005
-        for module in net.modules():
-            if isinstance(module, nn.BatchNorm2d):
-                module.reset_running_stats()
-                module.momentum = None
-        net.train()
-        run(net)
-    net.eval()
+        for seed in range(2):
+            target, source = frames(2, height, width, seed=10 + seed)
+            disp = depth_net.train()(torch.cat([target, source])).disp[0]
+            pose_net.train()(target, source, disp[:2], disp[2:])
+    depth_net.eval()
+    pose_net.eval()
 
 
-def relative(a: torch.Tensor, b: torch.Tensor) -> float:
-    return float((a.float() - b.float()).norm() / b.float().norm())
+def pair_runner(depth_net: nn.Module, pose_net: nn.Module, precision: str, batch: int, height: int, width: int
+                ) -> Callable[[], torch.Tensor]:  # fmt: skip
+    """One call: the depth net on ``batch`` frames, the pose net on ``batch`` pairs; returns the poses."""
+    target, source = frames(batch, height, width)
+    disp_target = torch.full((batch, 1, height, width), 0.3)  # the previous batch's disparity, as in odometry
+
+    def run() -> torch.Tensor:
+        with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "autocast"):
+            disp = depth_net(source).disp[0]
+            return pose_net(target, source, disp_target, disp)
+
+    return run
 
 
-def bench_net(
-    label: str, net: nn.Module, run: Callable[[nn.Module], torch.Tensor], iters: int, warmup: int
-) -> dict:
-    row = {"name": label, "params": sum(p.numel() for p in net.parameters())}
-    with torch.inference_mode():
-        reference = run(net)
-        for precision in ("fp32", "bf16"):
-            set_precision(net, precision)
-            times = timings_ms(lambda: run(net), iters, warmup)
-            row[precision], row[f"{precision} min"] = statistics.median(times), min(times)
-            row[f"{precision} others"] = OTHERS[-1]
-        row["rel"] = relative(run(net), reference)
-    return row
-
-
-def pose_runner(batch: int = 1) -> Callable[[nn.Module], torch.Tensor]:
-    inputs = frames(batch)
-    return lambda net: net(*inputs)
-
-
-def depth_runner(net: nn.Module) -> torch.Tensor:
-    return net(frames(1)[0]).disp[0]
-
-
-def training_step_ms(iters: int, warmup: int, autocast: bool) -> float:
+def build_variants(paths: list[str], precisions: list[str], batch: int, height: int, width: int
+                   ) -> dict[tuple[str, str], Callable[[], torch.Tensor]]:  # fmt: skip
     torch.manual_seed(0)
-    net = set_precision(build_pose_net("mlf", height=HEIGHT, width=WIDTH), "fp32").train()
-    inputs = frames(4, seed=1)
-    optimizer = torch.optim.SGD(net.parameters(), lr=1e-6)
-
-    def step() -> None:
-        optimizer.zero_grad(set_to_none=True)
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
-            loss = net(*inputs).square().sum()
-        loss.backward()
-        optimizer.step()
-
-    return median_ms(step, max(3, iters // 2), max(1, warmup // 2))
-
-
-def undamped_mlf_rel() -> float:
-    torch.manual_seed(0)
-    net = build_pose_net("mlf", height=HEIGHT, width=WIDTH)
-    run = pose_runner()
-    condition(net, run, damp=False)
-    with torch.inference_mode():
-        reference = run(net)
-        set_precision(net, "bf16")
-        return relative(run(net), reference)
+    depth_net, pose_net = DepthNet(), build_pose_net("mlf", height=height, width=width)
+    condition(depth_net, pose_net, height, width)
+    variants = {}
+    for precision in precisions:
+        weights = "bf16" if precision == "bf16" else "fp32"
+        plain = [set_precision(copy.deepcopy(net), weights).eval() for net in (depth_net, pose_net)]
+        frozen = [freeze(net) for net in plain]
+        for path in paths:
+            nets = {"plain": plain, "frozen": frozen}.get(path) or [torch.compile(net) for net in frozen]
+            variants[(path, precision)] = pair_runner(*nets, precision, batch, height, width)
+    return variants
 
 
-def trained_rel(checkpoint: str, root: str, sequence: str, pairs: int = 32) -> dict:
-    """bf16 vs fp32 poses of a trained checkpoint on ``pairs`` consecutive frame pairs of ``sequence``."""
-    from fusionvo.checkpoint import load_model_checkpoint
-    from fusionvo.data.kitti import FrameReader, load_sequence
+def measure(size: str, paths: list[str], precisions: list[str], batch: int, iters: int, warmup: int) -> dict:
+    """Every variant of one size, timed round-robin in this (fresh) process."""
+    height, width = (int(v) for v in size.split("x"))
+    variants = build_variants(paths, precisions, batch, height, width)
+    outputs, warm_s = {}, {}
+    for key, run in variants.items():
+        start = time.perf_counter()
+        outputs[key] = run()  # the first calls compile (path compile)
+        for _ in range(warmup):
+            run()
+        warm_s[key] = time.perf_counter() - start
+    times: dict[tuple[str, str], list[float]] = {key: [] for key in variants}
 
-    depth_net, pose_net, meta = load_model_checkpoint(checkpoint)
-    size = (pose_net.height, pose_net.width)
-    reader = FrameReader(load_sequence(Path(root), sequence), size)
-    step = max(1, (len(reader) - 1) // pairs)
-    index = list(range(0, len(reader) - 1, step))[:pairs]
-    image = lambda t: torch.from_numpy(reader.image(t)).permute(2, 0, 1).float() / 255  # noqa: E731
-    first = torch.stack([image(t) for t in index]).contiguous(memory_format=torch.channels_last)
-    second = torch.stack([image(t + 1) for t in index]).contiguous(memory_format=torch.channels_last)
+    def timed() -> None:
+        for _ in range(iters):
+            for key, run in variants.items():
+                start = time.perf_counter()
+                run()
+                times[key].append(1000 * (time.perf_counter() - start) / batch)
 
-    def poses() -> torch.Tensor:  # per-sample results do not depend on the batch: one call for all pairs
-        return pose_net(first, second, depth_net(first).disp[0], depth_net(second).disp[0])
-
-    with torch.inference_mode():
-        for net in (depth_net, pose_net):
-            set_precision(net, "fp32")
-        reference = poses()
-        for net in (depth_net, pose_net):
-            set_precision(net, "bf16")
-        bf16 = poses()
-    per_pair = ((bf16 - reference).norm(dim=1) / reference.norm(dim=1)).tolist()
-    return {"rel": relative(bf16, reference), "median_pair": statistics.median(per_pair), "pairs": len(index),
-            "size": f"{size[0]}x{size[1]}", "fusion": meta["pose_net"].get("name", "?"), "sequence": sequence}
-
-
-CHILDREN = (*POSE_NETS, "depth_net", "training", "mlf_raw", "trained")
-CHECKPOINT: dict[str, str] = {}  # --checkpoint / --data-root / --sequence
+    _, others = others_share(timed)
+    rows = []
+    for (path, precision), ms in times.items():
+        ref = outputs.get(("plain", precision))
+        diff = float((outputs[(path, precision)] - ref).norm() / ref.norm()) if ref is not None else float("nan")
+        rows.append({"path": path, "precision": precision, "median": statistics.median(ms), "min": min(ms),
+                     "warm_s": warm_s[(path, precision)], "diff": diff})
+    return {"size": size, "rows": rows, "others": others}
 
 
-def measure(child: str, iters: int, warmup: int) -> dict:
-    """One row, measured in this (fresh) process."""
-    torch.manual_seed(0)
-    if child in POSE_NETS:
-        net, run = build_pose_net(child, height=HEIGHT, width=WIDTH), pose_runner()
-        condition(net, run)
-        return bench_net(child, net, run, iters, warmup)
-    if child == "depth_net":
-        net = DepthNet()
-        condition(net, depth_runner)
-        return bench_net("depth net", net, depth_runner, iters, warmup)
-    if child == "training":
-        fp32 = training_step_ms(iters, warmup, autocast=False)
-        bf16 = training_step_ms(iters, warmup, autocast=True)
-        return {"fp32": fp32, "bf16": bf16, "others": OTHERS[-2:]}
-    if child == "mlf_raw":
-        return {"rel": undamped_mlf_rel()}
-    if child == "trained":
-        return trained_rel(CHECKPOINT["path"], CHECKPOINT["root"], CHECKPOINT["sequence"])
-    raise ValueError(f"unknown child {child!r}; valid: {', '.join(CHILDREN)}")
-
-
-def run_child(child: str, argv: list[str]) -> dict:
-    """Each net in its own process, so that no row inherits another's heap or caches."""
-    done = subprocess.run(
-        [sys.executable, str(Path(__file__).resolve()), "--child", child, *argv],
-        capture_output=True, text=True, check=False,
-    )  # fmt: skip
-    if done.returncode != 0:
-        raise RuntimeError(f"benchmark child {child!r} failed:\n{done.stderr[-3000:]}")
-    return json.loads(done.stdout.strip().splitlines()[-1])
+def report(result: dict, iters: int, batch: int) -> None:
+    table = Table(title=f"{result['size']}, batch {batch}: ms per pair (depth net on a frame + mlf on a pair), "
+                        f"median of {iters}")  # fmt: skip
+    for column in ("precision", "path", "median ms", "min ms", "/ plain", "/ frozen", "diff", "warm-up s"):
+        table.add_column(column, justify="right")
+    by_key = {(r["path"], r["precision"]): r for r in result["rows"]}
+    for row in result["rows"]:
+        plain = by_key.get(("plain", row["precision"]))
+        frozen = by_key.get(("frozen", row["precision"]))
+        table.add_row(
+            row["precision"], row["path"], f"{row['median']:.1f}", f"{row['min']:.1f}",
+            f"{row['median'] / plain['median']:.2f}" if plain else "-",
+            f"{row['median'] / frozen['median']:.2f}" if frozen else "-",
+            f"{row['diff']:.1e}", f"{row['warm_s']:.1f}",
+        )  # fmt: skip
+    console.print(table)
+    console.print(f"other processes used {100 * result['others']:.0f} % of the CPUs while timing")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--iters", type=int, default=20)
-    parser.add_argument("--warmup", type=int, default=3)
+    parser.add_argument("--path", default="all", choices=[*PATHS, "all"])
+    parser.add_argument("--sizes", default="64x192,192x640", help="comma-separated HxW")
+    parser.add_argument("--precisions", default=",".join(PRECISIONS), help=f"comma-separated of {PRECISIONS}")
+    parser.add_argument("--batch", type=int, default=1, help="pairs per call")
+    parser.add_argument("--iters", type=int, default=10)
+    parser.add_argument("--warmup", type=int, default=2)
     parser.add_argument("--no-tune-allocator", action="store_true", help="keep glibc's default malloc")
-    parser.add_argument("--size", default="192x640", help="HxW (the targets refer to 192x640)")
-    parser.add_argument(
-        "--wait-idle", type=float, default=0.0, metavar="S",
-        help="before each timing, wait up to S seconds for other processes to leave the CPUs",
-    )  # fmt: skip
-    parser.add_argument(
-        "--only", default=",".join(CHILDREN),
-        help=f"comma-separated subset of {','.join(CHILDREN)} (default: all)",
-    )  # fmt: skip
-    parser.add_argument("--checkpoint", help="a trained fusionvo checkpoint: adds its bf16-vs-fp32 pose difference")
-    parser.add_argument("--data-root", default="data/synthetic_96x320", help="KITTI-format root for --checkpoint")
-    parser.add_argument("--sequence", default="08", help="sequence of --data-root for --checkpoint")
-    parser.add_argument("--child", choices=CHILDREN, help=argparse.SUPPRESS)
+    parser.add_argument("--child", help=argparse.SUPPRESS)
     args = parser.parse_args()
-    passthrough = ["--iters", str(args.iters), "--warmup", str(args.warmup), "--size", args.size]
-    if args.checkpoint:
-        if not Path(args.checkpoint).is_file():
-            raise SystemExit(f"--checkpoint: no such file {args.checkpoint}")
-        passthrough += ["--checkpoint", args.checkpoint, "--data-root", args.data_root, "--sequence", args.sequence]
-        CHECKPOINT.update(path=args.checkpoint, root=args.data_root, sequence=args.sequence)
-    passthrough += ["--wait-idle", str(args.wait_idle)] + (["--no-tune-allocator"] * args.no_tune_allocator)
-    selected = [c for c in args.only.split(",") if c and (c != "trained" or args.checkpoint)]
-    for child in selected:
-        if child not in CHILDREN:
-            raise SystemExit(f"--only: unknown part {child!r}; valid: {', '.join(CHILDREN)}")
-    global HEIGHT, WIDTH, WAIT_IDLE_S
-    HEIGHT, WIDTH = (int(v) for v in args.size.split("x"))
-    WAIT_IDLE_S = args.wait_idle
+    paths = list(PATHS) if args.path == "all" else ["plain", args.path] if args.path != "plain" else ["plain"]
+    precisions = [p for p in args.precisions.split(",") if p]
+    for precision in precisions:
+        if precision not in PRECISIONS:
+            raise SystemExit(f"--precisions: unknown {precision!r}; valid: {', '.join(PRECISIONS)}")
     tuned = False if args.no_tune_allocator else tune_cpu_allocator()
     if args.child is not None:
-        print(json.dumps(measure(args.child, args.iters, args.warmup)))
+        print(json.dumps(measure(args.child, paths, precisions, args.batch, args.iters, args.warmup)))
         return
     console.print(
-        f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
-        f"mkldnn {torch.backends.mkldnn.is_available()}, allocator tuned: {tuned}; {HEIGHT}x{WIDTH}, "
-        f"batch 1, median of {args.iters} after {args.warmup} warm-up, one process per net"
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, allocator tuned: {tuned}; paths "
+        f"{', '.join(paths)}; {args.iters} round-robin iterations after {args.warmup} warm-up, one process per size"
     )
     load_before = os.getloadavg()[0]
-    results = {}
-    for child in selected:
-        with console.status(f"measuring {child}"):
-            results[child] = run_child(child, passthrough)
-    rows = [results[name] for name in (*POSE_NETS, "depth_net") if name in results]
-    report(rows, results.get("training"), results.get("mlf_raw"), results.get("trained"))
+    argv = ["--path", args.path, "--precisions", ",".join(precisions), "--batch", str(args.batch),
+            "--iters", str(args.iters), "--warmup", str(args.warmup)] + ["--no-tune-allocator"] * args.no_tune_allocator
+    for size in args.sizes.split(","):
+        with console.status(f"measuring {size}"):
+            done = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child", size, *argv],
+                                  capture_output=True, text=True, check=False)  # fmt: skip
+        if done.returncode != 0:
+            raise SystemExit(f"benchmark child {size} failed:\n{done.stderr[-3000:]}")
+        report(json.loads(done.stdout.strip().splitlines()[-1]), args.iters, args.batch)
     console.print(
-        f"1-min load average before/after: {load_before:.1f} / {os.getloadavg()[0]:.1f} on "
-        f"{os.cpu_count()} CPUs (other processes inflate the figures)"
+        f"1-min load average before/after: {load_before:.1f} / {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs"
     )
-
-
-def report(rows: list[dict], train: dict | None, raw: dict | None, trained: dict | None = None) -> None:
-    """Print the tables: per-net timings, training step, and the targets that the rows cover."""
-
-    table = Table(title=f"inference, {HEIGHT}x{WIDTH}, batch 1 (ms per pair / per image)")
-    columns = ("net", "params", "fp32 ms", "min", "bf16 ms", "min", "fp32/bf16", "bf16 diff", "others' CPU")
-    for column in columns:
-        table.add_column(column, justify="right")
-    for row in rows:
-        table.add_row(
-            row["name"], f"{row['params'] / 1e6:.2f} M", f"{row['fp32']:.1f}", f"{row['fp32 min']:.1f}",
-            f"{row['bf16']:.1f}", f"{row['bf16 min']:.1f}", f"{row['fp32'] / row['bf16']:.2f}x",
-            f"{100 * row['rel']:.2f} %", f"{100 * row['fp32 others']:.0f}/{100 * row['bf16 others']:.0f} %",
-        )  # fmt: skip
-    console.print(table)
-    console.print("parameter counts: " + ", ".join(f"{row['name']} {row['params']:,}" for row in rows))
-    if train is not None:
-        others = "/".join(f"{100 * v:.0f}" for v in train["others"])
-        console.print(
-            f"mlf training step, batch 4 (forward+backward+SGD): fp32 {train['fp32']:.0f} ms, "
-            f"bf16 autocast {train['bf16']:.0f} ms (others' CPU {others} %)"
-        )
-    if raw is not None:
-        console.print(
-            f"mlf bf16 vs fp32 at random init (no damping): {100 * raw['rel']:.2f} % (chaotic, see doc)"
-        )
-
-    if trained is not None:
-        console.print(
-            f"trained {trained['fusion']} ({trained['size']}, {trained['pairs']} pairs of sequence "
-            f"{trained['sequence']}), bf16 vs fp32 poses: {100 * trained['rel']:.2f} % overall, "
-            f"median per pair {100 * trained['median_pair']:.2f} % (target {100 * TARGET_MLF_BF16_REL:.0f} %)"
-        )
-    by_name = {row["name"]: row for row in rows}
-    targets = Table(title="targets (ratio = measured / target; ≤ 1 meets it)")
-    for column in ("figure", "measured", "target", "ratio", "met"):
-        targets.add_column(column, justify="right")
-    for (name, precision), target in TARGETS_MS.items():
-        if name not in by_name:
-            continue
-        measured = by_name[name][precision]
-        met = "yes" if measured <= target else "NO"
-        targets.add_row(
-            f"{name} {precision} ms", f"{measured:.1f}", f"{target:.0f}", f"{measured / target:.2f}", met
-        )
-    if "mlf" in by_name:
-        rel = by_name["mlf"]["rel"]
-        met = "yes" if rel <= TARGET_MLF_BF16_REL else "NO"
-        target_rel = f"{100 * TARGET_MLF_BF16_REL:.0f} %"
-        ratio = f"{rel / TARGET_MLF_BF16_REL:.2f}"
-        targets.add_row("mlf bf16 pose rel. diff", f"{100 * rel:.2f} %", target_rel, ratio, met)
-        authors = by_name["mlf"]["fp32"]
-        targets.add_row("mlf fp32 vs authors' ~120 ms", f"{authors:.1f}", "120", f"{authors / 120:.2f}", "")
-    console.print(targets)
 
 
 if __name__ == "__main__":

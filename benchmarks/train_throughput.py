@@ -1,7 +1,7 @@
 """Training throughput: samples/s of one full training step per fusion, size and precision (CPU).
 
 A step is what ``fusionvo.train`` runs per batch: the system built from conf/train.yaml
-(``fusionvo.train.build_system``), a Lightning ``Trainer.fit`` iteration on batch-4 snippets of
+(``fusionvo.builders.build_system``), a Lightning ``Trainer.fit`` iteration on batch-4 snippets of
 3 frames: depth net on 12 frames, pose net on 8 pairs, the self-supervised loss with warping,
 backward and the Adam step. fp32 is ``precision=32-true``; bf16 is Lightning's ``bf16-mixed``,
 i.e. ``torch.autocast("cpu", dtype=torch.bfloat16)``. Every configuration runs in its own
@@ -79,8 +79,8 @@ def build_system(fusion: str, height: int, width: int, extra: tuple[str, ...] = 
     with ``extra`` config overrides (e.g. ``tune_cpu_allocator=false``)."""
     from hydra import compose, initialize_config_dir
 
-    from fusionvo.train import build_system as build
-    from fusionvo.train import configure_cpu_allocator
+    from fusionvo.builders import build_system as build
+    from fusionvo.builders import configure_cpu_allocator
 
     overrides = [f"fusion={fusion}", f"data.height={height}", f"data.width={width}",
                  "model.log_images_every_n_steps=0", *extra]

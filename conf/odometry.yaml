@@ -9,6 +9,8 @@ seqs: [9, 10]          # sequences to run (ints or "09" strings)
 out_dir: null          # null: <run_dir>/odometry/<ckpt stem> (or <ckpt dir>/<stem>_odometry)
 batch_size: 8          # frame pairs per pose-net call (the depth net runs once per frame)
 precision: fp32        # fp32 | bf16 (bf16 weights, channels-last: fast on CPUs with AMX)
+compile: false         # true: torch.compile of frozen copies (BN folded): 20-30 s of compiling per net and
+                       # batch shape, then 7 % (fp32) - 17 % (bf16) faster at 192x640 (experiments/results/pose_inference_cpu.md)
 save_depth: false      # also write depth/NN/NNNNNN.png, uint16 metres x 256
 alignment: 7dof        # none | scale | 6dof | 7dof (the monocular protocol)
 num_threads: null      # torch intra-op threads (null: torch's default)

@@ -9,7 +9,8 @@
 
 Steps: (0) the shared depth start (``--depth-start auto``, the default): ``experiment=depth_pretrain``
 trained once and cached under ``data/depth_start/<fingerprint>/`` (:mod:`fusionvo.study`), reused while
-the data and its config are unchanged; every job then gets ``model.depth_init=<checkpoint>``;
+the data and its config are unchanged; every job then gets ``model.depth_init=<checkpoint>`` and
+``model.depth_frozen_steps=200``;
 (1) ``python -m fusionvo.train -m experiment=fusion_study hydra.sweep.dir=<sweep>``
 (one job per study row of ``conf/variant/`` and seed); (2) ``python -m fusionvo.report <sweep>``; (3) copy
 ``report.md``, ``report.csv`` and ``plots/`` to ``experiments/results/<name>/`` together with
@@ -63,6 +64,12 @@ QUICK_OVERRIDES: tuple[str, ...] = (
 )
 
 
+# From the depth start, the depth net is held for this many first steps: the untrained pose net's
+# first poses otherwise undo the start (mlf from the 2,400-step start: test abs_rel 0.279 without,
+# 0.205 with 200 frozen steps; experiments/results/depth_start_cpu.md).
+DEPTH_START_FROZEN_STEPS = 200
+
+
 def parse_seeds(text: str) -> list[int]:
     try:
         seeds = [int(s) for s in text.split(",") if s.strip()]
@@ -74,16 +81,21 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def train_command(
-    sweep_dir: Path, seeds: Sequence[int], quick: bool, extra: Sequence[str], depth_init: Path | None = None,
+    sweep_dir: Path, seed: int, quick: bool, extra: Sequence[str], depth_init: Path | None = None,
     retry_failed: bool = False,
 ) -> list[str]:
-    """The ``fusionvo.train`` multirun command line of the study (finished jobs are kept, not retrained)."""
+    """The ``fusionvo.train`` multirun of one seed of the study (finished jobs are kept, not retrained).
+
+    One multirun per seed, all in ``sweep_dir`` (jobs ``seed<S>-<n>``): a study stopped part-way has
+    every variant of its first seeds rather than every seed of its first variants.
+    """
     return [
         sys.executable, "-m", "fusionvo.train", "-m", "experiment=fusion_study",
-        f"hydra.sweep.dir={sweep_dir}", f"seed={','.join(str(s) for s in seeds)}",
+        f"hydra.sweep.dir={sweep_dir}", f"seed={seed}", f"hydra.sweep.subdir=seed{seed}-${{hydra.job.num}}",
         "skip_completed=true", f"skip_failed={'false' if retry_failed else 'true'}",
         *(QUICK_OVERRIDES if quick else ()), *extra,
-        *([f"model.depth_init={depth_init}"] if depth_init is not None else []),
+        *([f"model.depth_init={depth_init}", f"model.depth_frozen_steps={DEPTH_START_FROZEN_STEPS}"]
+          if depth_init is not None else []),
     ]
 
 
@@ -174,29 +186,32 @@ def main(argv: Sequence[str] | None = None) -> int:
     results_dir = (args.results_dir or RESULTS / name).resolve()
     commit = git_commit()  # before training: a long study may outlive the checkout's HEAD
     if args.dry_run:
-        print(" ".join(train_command(sweep_dir, args.seeds, args.quick, extra, retry_failed=args.retry_failed)))
+        for seed in args.seeds:
+            print(" ".join(train_command(sweep_dir, seed, args.quick, extra, retry_failed=args.retry_failed)))
         return 0
     depth_init, depth_start = (None, None) if args.report_only else resolve_depth_start(
         args.depth_start, args.quick, extra)
-    command = train_command(sweep_dir, args.seeds, args.quick, extra, depth_init, args.retry_failed)
+    commands = [train_command(sweep_dir, seed, args.quick, extra, depth_init, args.retry_failed) for seed in args.seeds]
     if args.report_only:
         if args.sweep_dir is None:
             parser.error("--report-only needs --sweep-dir")
     else:
-        print(f"[study] training: {' '.join(command)}", flush=True)
-        done = subprocess.run(command, cwd=REPO)
-        # fusionvo.train records a failed job in its metrics.json and goes on; a non-zero exit here
-        # means the sweep itself could not run (bad override, ...), so there is nothing to report.
-        if done.returncode != 0 and not any(sweep_dir.glob("*/metrics.json")):
-            print(f"[study] fusionvo.train exited with {done.returncode} and wrote no job: stopping", file=sys.stderr)
-            return done.returncode
+        for command in commands:
+            print(f"[study] training: {' '.join(command)}", flush=True)
+            done = subprocess.run(command, cwd=REPO)
+            # fusionvo.train records a failed job in its metrics.json and goes on; a non-zero exit here
+            # means the sweep itself could not run (bad override, ...), so there is nothing to report.
+            if done.returncode != 0 and not any(sweep_dir.glob("*/metrics.json")):
+                print(f"[study] fusionvo.train exited with {done.returncode} and wrote no job: stopping",
+                      file=sys.stderr)
+                return done.returncode
 
     from fusionvo.report import make_report
 
     make_report(sweep_dir)
     provenance = {
         "name": name,
-        "command": command if not args.report_only else None,
+        "commands": commands if not args.report_only else None,
         "sweep_dir": str(sweep_dir),
         "seeds": args.seeds,
         "quick": args.quick,

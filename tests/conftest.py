@@ -88,6 +88,8 @@ def compose_train(overrides: Sequence[str], run_dir: Path | None = None):
     from hydra.core.hydra_config import HydraConfig
     from omegaconf import open_dict
 
+    import fusionvo.utils.dashboards  # noqa: F401  (registers ${study_group:}, as importing fusionvo.train does)
+
     extra = [f"paths.output_dir={run_dir}"] if run_dir is not None else []
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         cfg = compose("train", overrides=[*overrides, *extra], return_hydra_config=True)

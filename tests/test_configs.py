@@ -10,7 +10,7 @@ from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
 from conftest import CONF_DIR, TINY_SIZE, compose_train, tiny_train_overrides
-from fusionvo.train import ConfigError, check_overrides, validate_config
+from fusionvo.config_checks import ConfigError, check_overrides, validate_config
 
 GROUPS = ("fusion", "model", "trainer", "logger", "callbacks", "paths", "experiment", "hparams_search", "data")
 FUSIONS = ("rgb", "depth", "early", "late", "middle", "mlf")
@@ -227,6 +227,19 @@ def test_check_overrides_rejects_unknown_group_options() -> None:
         check_overrides(["fusion=rgb,rgbd"])
     with pytest.raises(ConfigError, match=r"unknown trainer option 'tpu'"):
         check_overrides(["trainer=tpu"])
+
+
+def test_the_checked_option_groups_are_the_conf_folders(tmp_path: Path) -> None:
+    from fusionvo.config_checks import option_groups
+
+    groups = option_groups()
+    assert {*GROUPS, "variant", "hydra/launcher"} <= set(groups)
+    assert all(groups[group] == set(options(group)) for group in GROUPS)
+    assert set(options("hydra/launcher")) | {"basic", "submitit_local", "submitit_slurm"} == groups["hydra/launcher"]
+    (tmp_path / "fusion").mkdir()  # a new group or option needs no code change
+    (tmp_path / "fusion" / "rgbd.yaml").write_text("name: rgbd\n")
+    (tmp_path / "empty").mkdir()
+    assert option_groups(tmp_path) == {"fusion": {"rgbd"}}
 
 
 def test_ddp_in_a_local_multirun_is_refused(tiny_dataset: Path, tmp_path: Path) -> None:

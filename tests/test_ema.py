@@ -54,8 +54,8 @@ def test_validation_best_ckpt_and_test_use_the_average(tiny_dataset: Path, tmp_p
     run_dir = tmp_path / "ema"
     overrides = [*tiny_train_overrides(tiny_dataset, max_steps=3), "fusion=rgb", "model.ema_decay=0.9",
                  "callbacks.last_checkpoint.every_n_train_steps=10", "model.log_images_every_n_steps=0"]
-    payload = train(compose_train(overrides, run_dir=run_dir))
-    assert payload["status"] == "ok" and payload["best_val"]["step"] == 3
+    record = train(compose_train(overrides, run_dir=run_dir))
+    assert record.status == "ok" and record.best_val["step"] == 3
 
     best = torch.load(run_dir / "checkpoints" / "best.ckpt", map_location="cpu", weights_only=False)
     last = torch.load(run_dir / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)

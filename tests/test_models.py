@@ -17,8 +17,8 @@ from fusionvo.models import (
     ResNetTrunk,
     build_pose_net,
     disp_to_depth,
+    freeze,
     module_precision,
-    packed,
     set_precision,
 )
 from fusionvo.models.resnet import StreamBatchNorm2d
@@ -439,7 +439,7 @@ def test_bf16_matches_fp32(name):
     frames = _frames(seed=3)
     with torch.inference_mode():
         reference = net(*frames)
-        set_precision(net, "fp32")  # channels-last fp32: the packed path, the same numbers
+        set_precision(net, "fp32")  # channels-last fp32: other oneDNN kernels, the same numbers
         torch.testing.assert_close(net(*frames), reference, rtol=1e-4, atol=1e-7)
         set_precision(net, "bf16")
         assert module_precision(net) == "bf16"
@@ -455,11 +455,11 @@ def test_depth_net_bf16_matches_fp32():
     _calibrate(net, lambda n, step: n(_frames(seed=10 + step)[0]))
     rgb = _frames(seed=3)[0]
     with torch.inference_mode():
-        reference = net(rgb).disp  # plain path (NCHW input)
-        set_precision(net, "fp32")  # channels-last: the packed path (fusionvo.models.packed)
+        reference = net(rgb).disp  # NCHW weights
+        set_precision(net, "fp32")  # channels-last
         for a, b in zip(net(rgb).disp, reference):
             torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
-        set_precision(net, "bf16")  # new dtype and storage: re-packed, not the stale fp32 weights
+        set_precision(net, "bf16")
         low = net(rgb).disp
     assert net.encoder.conv1.weight.is_contiguous(memory_format=torch.channels_last)
     for a, b in zip(low, reference):
@@ -510,90 +510,66 @@ def test_unknown_names_and_options_are_rejected():
         build_pose_net("mlf", height=H, width=W, exchange="half")
 
 
-# ------------------------------------------------------------------------- packed inference path
-def _plain_and_packed(net: nn.Module, run) -> tuple[torch.Tensor, torch.Tensor]:
-    with torch.inference_mode():
-        packed.set_packed_inference(False)
-        try:
-            plain = run(net)
-        finally:
-            packed.set_packed_inference(True)
-        return plain, run(net)
-
-
-@pytest.mark.parametrize("exchange", ["paper", "release"])
-def test_packed_inference_follows_weight_changes_and_exchanges(exchange):
-    # (every net's packed fp32 path is compared with the plain one in test_bf16_matches_fp32)
-    torch.manual_seed(0)
-    net = build_pose_net("mlf", height=H, width=W, exchange=exchange)
-    _calibrate(net, lambda n, step: n(*_frames(seed=10 + step)))
-    with torch.no_grad():  # exercise the exchange inside the packed path too
+# ------------------------------------------------------------------------------ frozen copies
+def _exchange_some_channels(net: nn.Module) -> None:
+    with torch.no_grad():
         for scales in net.exchangeable_bn_scales():
             scales[::4] = 0.0
-        if exchange == "release":  # some channels swapped by BOTH streams
-            for _, _, bn in net.encoder.exchange_modules():
-                bn[0].weight[-3:] = 0.0
-                bn[1].weight[-3:] = 0.0
-                bn[1].weight[:2] = 0.0
-                bn[0].weight[:2] = 0.0
-    set_precision(net, "fp32")
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_frozen_copy_gives_the_plain_nets_output(name):
+    torch.manual_seed(0)
+    net = build_pose_net(name, height=H, width=W, **({"exchange": "release"} if name == "mlf" else {}))
+    _damp_residual_branches(net)
+    _exchange_some_channels(net)
+    _calibrate(net, lambda n, step: n(*_frames(seed=10 + step)))
     frames = _frames(seed=4)
-    plain, fast = _plain_and_packed(net, lambda n: n(*frames))
-    torch.testing.assert_close(fast, plain, rtol=1e-4, atol=1e-7)
-    # weights changed in place (an optimiser step, load_state_dict): the packed weights follow
-    with torch.no_grad():
-        net.encoder.layer3[1].conv2.weight.mul_(-1.0)
-        next(bn for bn in net.encoder.modules() if isinstance(bn, nn.BatchNorm2d)).running_var.mul_(4.0)
-    plain2, fast2 = _plain_and_packed(net, lambda n: n(*frames))
-    torch.testing.assert_close(fast2, plain2, rtol=1e-4, atol=1e-7)
-    assert _relative(plain2, plain) > 0.01
+    for precision, tol in (("fp32", 1e-5), ("bf16", BF16_POSE_TOL)):
+        set_precision(net, precision)
+        frozen = freeze(net)
+        with torch.inference_mode():
+            plain, fast = net(*frames), frozen(*frames)
+        assert fast.dtype == torch.float32
+        assert _relative(fast, plain) <= tol, precision
+    assert not any(isinstance(m, nn.BatchNorm2d) for m in frozen.modules())  # all folded
+    assert not frozen.training and not any(p.requires_grad for p in frozen.parameters())
+    # the original is untouched: still trainable, its batch norms in place
+    assert all(p.requires_grad for p in net.parameters())
+    assert any(isinstance(m, nn.BatchNorm2d) for m in net.modules())
 
 
-def test_packed_cache_cleared_after_a_fused_optimiser_step():
-    """Fused Adam writes the weights without bumping their version counters: clear_cache (what the
-    Lightning system calls before every validation and test) makes inference see the new weights."""
+def test_frozen_depth_net_and_two_stream_trunk_match_the_plain_ones():
     torch.manual_seed(0)
-    net = DepthNet()
-    _calibrate(net, lambda n, step: n(_frames(seed=20 + step)[0]))
-    set_precision(net, "fp32")
-    image = _frames(seed=5)[0].contiguous(memory_format=torch.channels_last)
-    with torch.no_grad():
-        before = net(image).disp[0]
-    optimizer = torch.optim.Adam(net.parameters(), lr=1e-2, fused=True)
-    for p in net.parameters():
-        p.grad = torch.randn_like(p)
-    optimizer.step()
-    assert packed.clear_cache(net) > 0
-    plain, fast = _plain_and_packed(net, lambda n: n(image).disp[0])
-    torch.testing.assert_close(fast, plain, rtol=1e-4, atol=1e-6)
-    assert _relative(plain, before) > 0.01
-
-
-def test_packed_two_stream_trunk_returns_every_feature_like_the_plain_path():
-    torch.manual_seed(0)
+    depth_net = _calibrate(DepthNet(), lambda n, step: n(_frames(seed=20 + step)[0]))
     trunk = ResNetTrunk((3, 3), num_streams=2, exchange=ExchangeSpec(0.02, "paper"))
     _calibrate(trunk, lambda n, step: n(torch.rand(4, 6, H, W)))
     with torch.no_grad():
-        trunk.layer2[0].bn2[0].weight[:10] = 0.0
-    set_precision(trunk, "fp32")
-    x = torch.rand(4, 6, H, W).contiguous(memory_format=torch.channels_last)
-    plain, fast = _plain_and_packed(trunk, lambda n: n(x))
-    assert len(fast) == 5
-    for a, b in zip(fast, plain):
-        assert a.shape == b.shape
-        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)
+        trunk.layer2[0].bn2[0].weight[:10] = 0.0  # exchanged channels of stream 0
+    image, x = _frames(seed=5)[0], torch.rand(4, 6, H, W)
     with torch.inference_mode():
-        torch.testing.assert_close(trunk.encode(list(x.chunk(2))), plain[-1], rtol=1e-4, atol=1e-4)
+        for a, b in zip(freeze(depth_net)(image).disp, depth_net(image).disp):
+            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+        frozen = freeze(trunk)
+        features, plain = frozen(x), trunk(x)
+        assert len(features) == 5
+        for a, b in zip(features, plain):
+            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)
+        torch.testing.assert_close(frozen.encode(list(x.chunk(2))), plain[-1], rtol=1e-4, atol=1e-4)
 
 
-def test_packed_path_is_used_only_for_inference():
-    conv = nn.Conv2d(4, 4, 3, padding=1).eval()
-    x = torch.rand(1, 4, 8, 8).contiguous(memory_format=torch.channels_last)
+def test_frozen_copy_keeps_the_weights_it_was_made_from():
+    """A copy: later changes to the net (an optimiser step) do not reach it, nor does it share storage."""
+    torch.manual_seed(0)
+    net = _calibrate(DepthNet(), lambda n, step: n(_frames(seed=20 + step)[0]))
+    image = _frames(seed=5)[0]
+    frozen = freeze(net)
     with torch.no_grad():
-        assert packed.active(conv, x)
-        assert not packed.active(conv, x.contiguous())  # not channels-last
-        assert not packed.active(conv.train(), x)  # training mode
-    assert not packed.active(conv.eval(), x)  # autograd on
+        before = frozen(image).disp[0]
+        for p in net.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+        torch.testing.assert_close(frozen(image).disp[0], before, rtol=0, atol=0)
+        torch.testing.assert_close(freeze(net)(image).disp[0], net(image).disp[0], rtol=1e-4, atol=1e-6)
 
 
 _REFAULT_SCRIPT = """

@@ -13,6 +13,7 @@ import pytest
 import torch
 from torch import nn
 
+from conftest import compose_train, tiny_train_overrides
 from fusionvo.checkpoint import build_checkpoint_meta, load_model_checkpoint, save_model_checkpoint
 from fusionvo.geometry import invert_transform, pose_vec_to_mat
 from fusionvo.models import DepthNet, build_pose_net
@@ -177,3 +178,23 @@ def test_clear_errors(checkpoint: Path, dataset: Path, tmp_path: Path) -> None:
     done = subprocess.run([sys.executable, "-m", "fusionvo.odometry", f"ckpt={tmp_path / 'nope.ckpt'}",
                            f"data.root={dataset}"], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert done.returncode == 2 and done.stderr.strip() == f"error: ckpt={tmp_path / 'nope.ckpt'}: checkpoint file not found"
+
+
+def test_odometry_on_a_runs_checkpoint_gives_its_test_stage_trajectory(tiny_dataset: Path, tmp_path: Path) -> None:
+    """The test stage (FusionVOSystem) and fusionvo.odometry run one pipeline, fusionvo.inference: on the
+    run's best.ckpt odometry writes the trajectory the test stage wrote, number for number. Both in the
+    same precision (fp32: a bf16-mixed test stage autocasts fp32 weights, odometry's bf16 rounds the
+    weights themselves) and with the same pairs per pose-net call (data.eval_batch_size=4)."""
+    from fusionvo.train import train
+
+    run_dir = tmp_path / "run"
+    overrides = [*tiny_train_overrides(tiny_dataset, max_steps=1), "fusion=mlf", "trainer.precision=32-true",
+                 "callbacks.last_checkpoint=null"]
+    train(compose_train(overrides, run_dir=run_dir))
+    test_stage, _ = load_kitti_poses(run_dir / "trajectories" / "04.txt")
+    summary = run_odometry(run_dir / "checkpoints" / "best.ckpt", tiny_dataset, seqs=["04"], out_dir=tmp_path / "odo",
+                           batch_size=4, precision="fp32", progress=False)
+    odometry, _ = load_kitti_poses(tmp_path / "odo" / "04.txt")
+    assert test_stage.shape == (8, 4, 4) and np.abs(test_stage[-1, :3, 3]).max() > 0  # it moved
+    np.testing.assert_array_equal(odometry, test_stage)
+    np.testing.assert_allclose(summary["results"][0].poses, test_stage, rtol=0, atol=1e-6)

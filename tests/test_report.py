@@ -307,15 +307,19 @@ def load_run_study():
 
 def test_run_study_command_and_publish(study_dir: Path, tmp_path: Path) -> None:
     run_study = load_run_study()
-    command = run_study.train_command(tmp_path / "sweep", [0, 1, 2], quick=True, extra=["trainer=gpu"])
+    command = run_study.train_command(tmp_path / "sweep", 2, quick=True, extra=["trainer=gpu"])
     assert command[1:6] == ["-m", "fusionvo.train", "-m", "experiment=fusion_study", f"hydra.sweep.dir={tmp_path / 'sweep'}"]
-    assert "seed=0,1,2" in command and "trainer.max_steps=2" in command and command[-1] == "trainer=gpu"
+    assert "seed=2" in command and "trainer.max_steps=2" in command and command[-1] == "trainer=gpu"
+    assert "hydra.sweep.subdir=seed2-${hydra.job.num}" in command  # one multirun per seed, one folder
     # the quick run must never reuse (and so re-render) the default synthetic dataset folder
     assert any(arg.startswith("data.root=") and "study_quick" in arg for arg in command)
-    assert "trainer.max_steps=2" not in run_study.train_command(tmp_path, [0], quick=False, extra=[])
+    assert "trainer.max_steps=2" not in run_study.train_command(tmp_path, 0, quick=False, extra=[])
     # every job keeps its finished result when the study is run again; failures only on request
     assert "skip_completed=true" in command and "skip_failed=true" in command
-    assert "skip_failed=false" in run_study.train_command(tmp_path, [0], quick=False, extra=[], retry_failed=True)
+    assert "skip_failed=false" in run_study.train_command(tmp_path, 0, quick=False, extra=[], retry_failed=True)
+    # from the shared depth start, the depth net is held for the first steps
+    started = run_study.train_command(tmp_path, 0, quick=False, extra=[], depth_init=tmp_path / "start.ckpt")
+    assert f"model.depth_init={tmp_path / 'start.ckpt'}" in started and "model.depth_frozen_steps=200" in started
 
     results = tmp_path / "results" / "fusion_study"
     with pytest.raises(FileNotFoundError, match="report.md not found"):

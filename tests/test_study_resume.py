@@ -58,7 +58,7 @@ def test_killed_study_run_again_keeps_the_finished_jobs(tiny_dataset: Path, tmp_
 
 def test_a_job_is_kept_only_for_the_same_config_and_a_failure_only_unless_retried(tiny_dataset: Path,
                                                                                 tmp_path: Path) -> None:
-    from fusionvo.train import completed_record
+    from fusionvo.run_record import RunRecord, completed_record
     from fusionvo.utils.provenance import config_hash
 
     base = [*tiny_train_overrides(tiny_dataset), "fusion=rgb", "skip_completed=true"]
@@ -66,14 +66,14 @@ def test_a_job_is_kept_only_for_the_same_config_and_a_failure_only_unless_retrie
     assert completed_record(cfg) is None  # nothing recorded yet
     record = {"status": "ok", "config_hash": config_hash(cfg), "test": {}}
     (tmp_path / "metrics.json").write_text(json.dumps(record))
-    assert completed_record(cfg) == record
+    assert completed_record(cfg) == RunRecord.from_json(record)
     assert completed_record(compose_train([*base, "skip_completed=false"], run_dir=tmp_path)) is None
     # another config in the same folder (a changed study): trained again
     assert completed_record(compose_train([*base, "model.optimizer.lr=1e-3"], run_dir=tmp_path)) is None
     # where the runs are kept does not change what they compute
     assert config_hash(compose_train([*base, "logger=csv"], run_dir=tmp_path / "elsewhere")) == config_hash(cfg)
     (tmp_path / "metrics.json").write_text(json.dumps({**record, "status": "failed"}))
-    assert completed_record(cfg)["status"] == "failed"  # a failure is kept as a failure...
+    assert completed_record(cfg).status == "failed"  # a failure is kept as a failure...
     assert completed_record(compose_train([*base, "skip_failed=false"], run_dir=tmp_path)) is None  # ...or retried
     (tmp_path / "metrics.json").write_text("{\"status\": \"ok\", ")  # cut short
     assert completed_record(cfg) is None

@@ -12,9 +12,11 @@ import pytest
 import torch
 
 from conftest import TINY_SIZE, compose_train, tiny_train_overrides
+from fusionvo.builders import build_system
+from fusionvo.config_checks import ConfigError, validate_config
 from fusionvo.geometry import depth_to_disp, disp_to_depth
 from fusionvo.models import build_pose_net, exchange_summary, set_precision
-from fusionvo.train import ConfigError, build_system, train, validate_config
+from fusionvo.train import train
 
 
 def _mlf(**kwargs):
@@ -133,8 +135,8 @@ def test_the_report_shows_the_exchanged_share(tmp_path: Path) -> None:
 def _one_step_checkpoint(tiny_dataset: Path, run_dir: Path, fusion: str = "rgb") -> Path:
     overrides = [*tiny_train_overrides(tiny_dataset, max_steps=1), f"fusion={fusion}", "test=false",
                  "callbacks.last_checkpoint=null", "model.log_images_every_n_steps=0"]
-    payload = train(compose_train(overrides, run_dir=run_dir))
-    return Path(payload["checkpoint"])
+    record = train(compose_train(overrides, run_dir=run_dir))
+    return Path(record.checkpoint)
 
 
 def test_depth_init_starts_the_depth_net_from_the_checkpoint(tiny_dataset: Path, tmp_path: Path) -> None:
@@ -291,7 +293,7 @@ def test_depth_frozen_steps_keep_the_depth_start(tiny_dataset: Path, tmp_path: P
                      f"model.depth_frozen_steps={frozen}", "test=false", "callbacks.last_checkpoint=null",
                      "model.log_images_every_n_steps=0", "model.ema_decay=null"]
         cfg = compose_train(overrides, run_dir=tmp_path / f"frozen{frozen}")
-        from fusionvo.train import build_trainer
+        from fusionvo.builders import build_trainer
 
         system = build_system(cfg, run_dir=tmp_path / f"frozen{frozen}")
         from hydra.utils import instantiate

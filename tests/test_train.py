@@ -18,8 +18,9 @@ import pytest
 import torch
 
 from conftest import TINY_SIZE, compose_train, run_train_cli, tiny_train_overrides
+from fusionvo.builders import build_system, build_trainer
 from fusionvo.geometry import invert_transform, pose_vec_to_mat
-from fusionvo.train import build_system, build_trainer, train
+from fusionvo.train import train
 
 FUSIONS = ("rgb", "depth", "early", "late", "middle", "mlf")
 LOSS_TERMS = ("train/loss", "train/photometric", "train/geometric", "train/smoothness", "train/regulariser")
@@ -56,7 +57,7 @@ def test_each_fusion_trains_validates_tests_and_writes_the_run_dir(fusion: str, 
     run_dir = tmp_path / fusion
     overrides = [*tiny_train_overrides(tiny_dataset, max_steps=1), f"fusion={fusion}", "callbacks.last_checkpoint=null"]
     cfg = compose_train(overrides, run_dir=run_dir)
-    payload = train(cfg)
+    record = train(cfg)
 
     metrics = load_metrics(run_dir)
     assert metrics["status"] == "ok" and metrics["error"] is None and metrics["fusion"] == fusion
@@ -68,7 +69,7 @@ def test_each_fusion_trains_validates_tests_and_writes_the_run_dir(fusion: str, 
         assert math.isfinite(test["04"][key]) and test["average"][key] == pytest.approx(test["04"][key])
     assert test["04"]["t_rel"] is None  # 8 frames (~8 m) hold no 100 m sub-sequence: NaN -> null
     assert set(metrics["baseline_straight"]) == {"04", "average"}
-    assert metrics["train_seconds"] > 0 and payload["fusion"] == fusion
+    assert metrics["train_seconds"] > 0 and record.fusion == fusion
 
     poses, _ = load_kitti_poses(run_dir / "trajectories" / "04.txt")
     assert poses.shape == (8, 4, 4) and np.isfinite(poses).all()
@@ -174,14 +175,14 @@ def test_select_on_drives_best_val_and_the_checkpoint_monitor(tiny_dataset: Path
     run_dir = tmp_path / "run"
     overrides = [*tiny_train_overrides(tiny_dataset, max_steps=4), "fusion=rgb", "trainer.val_check_interval=2",
                  "model.select_on=rpe_rot", "model.log_images_every_n_steps=0", "test=false"]
-    payload = train(compose_train(overrides, run_dir=run_dir))
+    record = train(compose_train(overrides, run_dir=run_dir))
     rows = [r for r in read_csv_metrics(run_dir) if r.get("val/rpe_rot_avg")]
     # (the logger's step of a validation is the global step before it: 1 and 3)
     by_step = {int(r["step"]) + 1: float(r["val/rpe_rot_avg"]) for r in rows}
     assert sorted(by_step) == [2, 4]
     best_step = min(by_step, key=by_step.get)
-    assert payload["best_val"]["step"] == best_step
-    assert payload["best_val"]["average"]["rpe_rot"] == pytest.approx(by_step[best_step], rel=1e-6)
+    assert record.best_val["step"] == best_step
+    assert record.best_val["average"]["rpe_rot"] == pytest.approx(by_step[best_step], rel=1e-6)
 
 
 def test_channels_last_keeps_the_same_parameters_in_oneDNN_layout(tiny_dataset: Path, tmp_path: Path) -> None:
@@ -505,7 +506,7 @@ def test_model_alignment_reaches_the_validation_metric(tiny_dataset: Path, tmp_p
         overrides = [*tiny_train_overrides(tiny_dataset, max_steps=1), "fusion=rgb", "test=false",
                      "callbacks.last_checkpoint=null", "model.log_images_every_n_steps=0",
                      f"model.alignment={alignment}"]
-        payload = train(compose_train(overrides, run_dir=tmp_path / alignment))
-        values[alignment] = payload["best_val"]["average"]["ate_rmse"]
+        record = train(compose_train(overrides, run_dir=tmp_path / alignment))
+        values[alignment] = record.best_val["average"]["ate_rmse"]
     # the same weights (same seed, one step): only the alignment differs, and 7-DoF can only lower the ATE
     assert values["7dof"] < values["none"]

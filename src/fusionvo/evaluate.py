@@ -20,7 +20,6 @@ All logic is in importable functions (:func:`evaluate_predictions`); ``main`` on
 from __future__ import annotations
 
 import json
-import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -37,6 +36,7 @@ from fusionvo.metrics.conditions import CONDITIONS, condition_breakdown, load_fr
 from fusionvo.metrics.odometry import ALIGNMENTS, OdometryResult, average_summaries, kitti_odometry_metrics
 from fusionvo.trajectory import find_sequence_files, invert_affine, load_kitti_poses, sequence_name
 from fusionvo.utils.cli import CONF_DIR, one_line_errors
+from fusionvo.utils.run_files import json_safe
 
 __all__ = [
     "EvaluationResult",
@@ -252,7 +252,8 @@ def evaluate_predictions(
     summary = metrics_summary(results, labels)
     summary.update(gt_dir=str(gt_dir), alignment=alignment, sequences=wanted)
     evaluation.metrics_path = evaluation.out_dir / "metrics.json"
-    evaluation.metrics_path.write_text(json.dumps(_json_safe(summary), indent=2) + "\n")
+    # NaN (no sub-sequence long enough) -> null, so metrics.json is strict JSON
+    evaluation.metrics_path.write_text(json.dumps(json_safe(summary), indent=2) + "\n")
     if plots:
         evaluation.plot_paths = write_plots(
             results, gt, evaluation.out_dir / "plots", progress=progress, sections=sections
@@ -283,17 +284,6 @@ def metrics_summary(
     if labels:
         summary["conditions"] = {name: condition_breakdown(per_seq, labels) for name, per_seq in results.items()}
     return summary
-
-
-def _json_safe(obj):
-    """NaN (no sub-sequence long enough) -> null, so metrics.json is strict JSON."""
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_json_safe(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def results_table(results: dict[str, dict[str, OdometryResult]], alignment: str = "") -> Table:

@@ -5,7 +5,9 @@
 For a sequence of N frames the depth net runs once per frame (N calls' worth, batched) and the
 pose net once per consecutive pair (t, t+1), ``batch_size`` pairs at a time. With target = t and
 source = t+1 the pose net gives ``T_t→t+1``; the relative motion is ``M_t = T_t→t+1^-1`` and the
-camera-to-world trajectory ``P_{t+1} = P_t · M_t`` (docs/architecture.md).
+camera-to-world trajectory ``P_{t+1} = P_t · M_t`` (docs/architecture.md). The nets run through
+:func:`fusionvo.inference.infer_clip`, the pipeline of the training system's test stage: the same
+checkpoint, precision and batching give the test stage's trajectory.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from fusionvo.geometry import invert_transform, pose_vec_to_mat
+from fusionvo.inference import infer_clip
 from fusionvo.trajectory import chain_relative_poses, save_kitti_poses, sequence_name
 
 PRECISIONS = ("fp32", "bf16")
@@ -66,18 +68,6 @@ class SequenceOdometry:
         return 1000.0 * self.total_seconds / max(self.num_pairs, 1)
 
 
-def pose_vectors_to_motion(vec: torch.Tensor, rotation: str) -> torch.Tensor:
-    """Relative motions ``M_t = T_t→t+1^-1`` ``(B, 4, 4)`` float64 from pose-net outputs on pairs (t, t+1).
-
-    Args:
-        vec: ``(B, 6)`` pose vectors ``[tx, ty, tz, rx, ry, rz]`` from ``pose_net(I_t, I_t+1, d_t, d_t+1)``,
-            i.e. ``T_t→t+1`` (docs/architecture.md; nets converted from the authors' release, trained on
-            ``[I_prev, I_cur]``, honour the same contract through their ``temporal_order`` flag).
-        rotation: ``"axisangle"`` | ``"euler"`` (the pose net's ``rotation``).
-    """
-    return invert_transform(pose_vec_to_mat(vec.double(), rotation))
-
-
 @torch.inference_mode()
 def infer_relative_poses(
     depth_net: nn.Module,
@@ -117,7 +107,6 @@ def infer_relative_poses(
 
     depth_net.eval()
     pose_net.eval()
-    rotation = getattr(pose_net, "rotation", "axisangle")
     starts = list(range(0, num_frames - 1, batch_size))
 
     def frames_of(start: int) -> list[int]:
@@ -137,17 +126,16 @@ def infer_relative_poses(
                 pending = pool.map(load_frame, frames_of(starts[k + 1]))  # decode ahead
             tic = time.perf_counter()
             # The nets cast their input to their own dtype / memory format (set_precision).
-            new_disp = depth_net(new_rgb).disp[0].float()
             rgb = new_rgb if prev_rgb is None else torch.cat([prev_rgb, new_rgb])
-            disp = new_disp if prev_disp is None else torch.cat([prev_disp, new_disp])
-            vec = pose_net(rgb[:-1], rgb[1:], disp[:-1], disp[1:])
-            motions.append(pose_vectors_to_motion(vec, rotation))
+            clip = infer_clip(depth_net, pose_net, rgb, known_disp=prev_disp)  # depth of new_rgb only
+            motions.append(clip.motions)
             model_seconds += time.perf_counter() - tic
             if on_depth is not None:
-                on_depth(new_ids[0], disp_to_depth(new_disp, *depth_range)[1])
+                known = 0 if prev_disp is None else len(prev_disp)
+                on_depth(new_ids[0], disp_to_depth(clip.disp[known:], *depth_range)[1])
             if on_pairs is not None:
                 on_pairs(len(rgb) - 1)
-            prev_rgb, prev_disp = rgb[-1:], disp[-1:]
+            prev_rgb, prev_disp = rgb[-1:], clip.disp[-1:]
     return torch.cat(motions).numpy(), model_seconds
 
 
@@ -267,8 +255,15 @@ def run_odometry(
     alignment: str = "7dof",
     threads: int = 2,
     progress: bool = True,
+    compile: bool = False,
 ) -> dict[str, Any]:
     """Load a checkpoint, run it over ``seqs`` of ``root``, write trajectories (and metrics.json).
+
+    ``compile``: run ``torch.compile`` of frozen copies of the nets (:func:`fusionvo.models.freeze`:
+    batch norms folded, channel-exchange decisions fixed) instead of the nets as trained. The first
+    calls of each batch shape compile (20-30 s per net and shape on 2 cores); then a pair takes 7 %
+    (fp32) to 17 % (bf16) less time at 192x640 (experiments/results/pose_inference_cpu.md). Results
+    equal the plain nets' up to float rounding.
 
     Returns:
         ``{"out_dir", "results": [SequenceOdometry], "metrics": {seq: {...}, "average": {...}} | {},
@@ -280,7 +275,7 @@ def run_odometry(
     """
     from fusionvo.checkpoint import load_model_checkpoint
     from fusionvo.metrics import ALIGNMENTS
-    from fusionvo.models import set_precision
+    from fusionvo.models import freeze, set_precision
     from fusionvo.utils.run_files import write_metrics_json
 
     if precision not in PRECISIONS:
@@ -305,6 +300,8 @@ def run_odometry(
         )
     set_precision(depth_net, precision)
     set_precision(pose_net, precision)
+    if compile:
+        depth_net, pose_net = (torch.compile(freeze(net)) for net in (depth_net, pose_net))
     out = Path(out_dir) if out_dir is not None else default_out_dir(ckpt)
     out.mkdir(parents=True, exist_ok=True)
 
@@ -332,6 +329,7 @@ def run_odometry(
             "data_root": str(root),
             "alignment": alignment,
             "precision": precision,
+            "compile": bool(compile),
             "batch_size": batch_size,
             "test": metrics,
             "no_ground_truth": [r.seq for r in results if r.seq not in gt],
@@ -399,6 +397,7 @@ def _hydra_main(cfg: Any) -> None:
             save_depth=bool(cfg.save_depth),
             alignment=str(cfg.alignment),
             progress=bool(cfg.progress),
+            compile=bool(cfg.compile),
         )
     print_summary(summary)
 

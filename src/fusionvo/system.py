@@ -25,9 +25,11 @@ from fusionvo import plots
 from fusionvo.checkpoint import EMA_KEY, load_depth_init
 from fusionvo.ema import WeightEMA
 from fusionvo.geometry import depth_to_disp, disp_to_depth, invert_transform, pose_vec_to_mat
+from fusionvo.inference import consecutive_pairs, infer_pairs
+from fusionvo.inference import pair_disparities as _pair_disparities
 from fusionvo.losses import LossOutput, SelfSupervisedLoss
 from fusionvo.metrics import DepthMetric, OdometryMetric, condition_breakdown
-from fusionvo.models import exchange_summary, packed
+from fusionvo.models import exchange_summary
 from fusionvo.trajectory import invert_affine, save_kitti_poses
 from fusionvo.utils.media import colorize_disparity, log_images, to_uint8_image
 
@@ -380,9 +382,6 @@ class FusionVOSystem(pl.LightningModule):
             self.test_depth = DepthMetric(max_depth=80.0).to(self.device)
 
     def on_validation_start(self) -> None:
-        # The packed CPU inference path caches weights per version counter; a fused optimiser
-        # updates parameters without bumping it, so drop the cache before every evaluation.
-        packed.clear_cache(self)
         if self.ema is not None and not self.ema.swapped and self._fitting():
             self.ema.swap()  # validate (and let ModelCheckpoint save) the average
 
@@ -390,9 +389,6 @@ class FusionVOSystem(pl.LightningModule):
         # runs after the callbacks' on_validation_end, i.e. after ModelCheckpoint saved best.ckpt
         if self.ema is not None and self.ema.swapped and self._fitting():
             self.ema.swap()
-
-    def on_test_start(self) -> None:
-        packed.clear_cache(self)
 
     def _odometry_metric(self, datamodule: Any, split: str) -> OdometryMetric:
         sequences = list(datamodule.sequences(split))
@@ -413,24 +409,18 @@ class FusionVOSystem(pl.LightningModule):
         frames: the depth net then runs on those only (what the sequential loaders give; DDP's
         interleaved shards take the general path).
         """
-        frames, seq_id, index = batch["frames"], batch["seq_id"], batch["index"]
-        consecutive = frames.shape[0] > 1 and bool(
-            ((seq_id[1:] == seq_id[:-1]) & (index[1:] == index[:-1] + 1)).all()
-        )
-        if not consecutive:
-            return self.predict_disparities(frames)[0]
-        disp = self.depth_net(torch.cat([frames[:, 0], frames[-1:, 1]])).disp[0]
-        return torch.stack([disp[:-1], disp[1:]], dim=1)
+        consecutive = consecutive_pairs(batch["seq_id"], batch["index"])
+        return _pair_disparities(self.depth_net, batch["frames"], consecutive)
 
     def _eval_step(self, batch: dict[str, Any], odometry: OdometryMetric | None, depth: DepthMetric | None) -> Any:
-        frames = batch["frames"]  # (B, 2, 3, H, W): t, t+1
-        disp = self.pair_disparities(batch)
-        pose_disp = disp
+        # pairs (t, t+1) through fusionvo.inference, the pipeline fusionvo.odometry runs too
+        pose_disp = None
         if self.hparams.depth_source == "ground_truth":
             pose_disp = self.ground_truth_disparity(batch, "depth_gt", "depth_gt_next")
-        (T,) = self.predict_poses(frames[:, 0], [frames[:, 1]], pose_disp[:, 0], [pose_disp[:, 1]])
+        consecutive = consecutive_pairs(batch["seq_id"], batch["index"])
+        disp, motions = infer_pairs(self.depth_net, self.pose_net, batch["frames"], consecutive, pose_disp)
         if odometry is not None:
-            odometry.update(batch["seq_id"], batch["index"], invert_transform(T))
+            odometry.update(batch["seq_id"], batch["index"], motions)
         if depth is not None and batch.get("depth_gt") is not None:
             pred = disp_to_depth(disp[:, 0].float(), self.hparams.min_depth, self.hparams.max_depth)[1]
             depth.update(pred, batch["depth_gt"])

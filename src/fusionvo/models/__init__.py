@@ -1,7 +1,8 @@
-"""Networks: the ResNet-18 trunk, the Monodepth2 depth net and the six pose nets."""
+"""Networks: the ResNet-18 trunk, the Monodepth2 depth net, the six pose nets, their frozen inference copies."""
 
 from fusionvo.geometry import disp_to_depth
 from fusionvo.models.depth import DepthNet, DepthOutput
+from fusionvo.models.frozen import freeze
 from fusionvo.models.pose import (
     POSE_NETS,
     DepthPose,
@@ -44,6 +45,7 @@ __all__ = [
     "build_pose_net",
     "disp_to_depth",
     "exchange_summary",
+    "freeze",
     "load_torchvision_resnet18",
     "module_precision",
     "pose_net_kwargs",

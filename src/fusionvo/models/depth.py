@@ -9,7 +9,6 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from fusionvo.models import packed
 from fusionvo.models.resnet import FEATURE_CHANNELS, ResNetTrunk
 
 #: Decoder widths at strides 2, 4, 8, 16, 32 (Monodepth2's ``num_ch_dec``).
@@ -34,8 +33,7 @@ class ConvELU(nn.Module):
         self.conv = nn.Conv2d(in_channels, out_channels, 3, padding=1, padding_mode="reflect")
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        out = packed.conv(self.conv, x) if packed.active(self, x) else self.conv(x)
-        return F.elu(out, inplace=True)
+        return F.elu(self.conv(x), inplace=True)
 
 
 class DecoderStage(nn.Module):
@@ -80,10 +78,7 @@ class DepthDecoder(nn.Module):
         for stage, level in zip(self.stages, range(4, -1, -1)):
             x = stage(x, features[level - 1] if level > 0 else None)
             if level < NUM_SCALES:
-                head = self.heads[level]
-                # one output channel: in bf16 oneDNN's plain path is ~2x faster than the packed one
-                fast = packed.active(self, x) and x.dtype == torch.float32
-                disp[level] = packed.conv(head, x, post="sigmoid") if fast else torch.sigmoid(head(x))
+                disp[level] = torch.sigmoid(self.heads[level](x))
         return disp  # type: ignore[return-value]
 
 

@@ -27,8 +27,8 @@ def set_precision(module: ModuleT, precision: str) -> ModuleT:
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
     dtype = torch.float32 if precision == "fp32" else torch.bfloat16
-    # Outside inference mode so the parameters stay normal tensors (with version counters, which the
-    # packed-weight cache of fusionvo.models.packed relies on). Channels-last also speeds up fp32
+    # Outside inference mode so the parameters stay normal tensors (a net converted inside
+    # inference_mode could not be trained or copied afterwards). Channels-last also speeds up fp32
     # convolutions on CPU (oneDNN's native layout).
     # Batch norms stay fp32: they cost nothing next to the convs, and the channel-exchange decision
     # |γ| < threshold must see γ unrounded (bf16 would move a γ of 0.01998 to 0.020020).

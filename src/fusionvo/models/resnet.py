@@ -21,8 +21,6 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from fusionvo.models import packed
-
 #: Channels of the five feature maps a trunk returns (strides 2, 4, 8, 16, 32).
 FEATURE_CHANNELS: tuple[int, ...] = (64, 64, 128, 256, 512)
 _EXCHANGE_MODES = ("paper", "release", "all")
@@ -171,13 +169,6 @@ class ChannelExchange(nn.Module):
         per_sample = mask.repeat_interleave(batch, dim=0)[:, :, None, None]
         return torch.where(per_sample, swapped, x)
 
-    def forward_channel_stacked(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """Exchange with the streams stacked on channels: ``x`` ``(B, 2·C, H, W)``, ``mask`` ``(2, C)``."""
-        c = mask.shape[1]
-        # whole-tensor ops: gathering a few channels of a channels-last tensor costs more than this
-        swapped = torch.cat([x[:, c:], x[:, :c]], dim=1)
-        return torch.where(mask.reshape(1, 2 * c, 1, 1), swapped, x)
-
 
 def _make_bn(channels: int, num_streams: int, private_bn: bool) -> nn.Module:
     if num_streams > 1 and private_bn:
@@ -220,22 +211,6 @@ class BasicBlock(nn.Module):
             out = self.exchange(out, self.bn2.scales())
         identity = x if self.downsample is None else self.downsample(x)
         return F.relu(out + identity, inplace=True)
-
-    def forward_packed(self, x: torch.Tensor) -> torch.Tensor:
-        """Inference path (:mod:`fusionvo.models.packed`), the same function as :meth:`forward`.
-
-        With per-stream BNs ``x`` is ``(B, S·C, H, W)`` (streams stacked on channels), else as in
-        :meth:`forward`; the output has the same layout.
-        """
-        out = packed.conv(self.conv1, x, self.bn1, post="relu")
-        identity = x if self.downsample is None else packed.conv(self.downsample[0], x, self.downsample[1])
-        mask = None
-        if self.exchange is not None:
-            mask = self.exchange.exchange_mask(self.bn2.scales())
-        if mask is None or not bool(mask.any()):
-            return packed.conv(self.conv2, out, self.bn2, post="relu", residual=identity)
-        out = self.exchange.forward_channel_stacked(packed.conv(self.conv2, out, self.bn2), mask)
-        return out.add_(identity).relu_()
 
 
 class ResNetTrunk(nn.Module):
@@ -317,16 +292,6 @@ class ResNetTrunk(nn.Module):
         return x
 
     def forward(self, x: torch.Tensor | Sequence[torch.Tensor]) -> list[torch.Tensor]:
-        return self._run(x, last_only=False)
-
-    def encode(self, x: torch.Tensor | Sequence[torch.Tensor]) -> torch.Tensor:
-        """Only the last feature map ``(S·B, 512, H/32, W/32)`` (what the pose nets use)."""
-        return self._run(x, last_only=True)[-1]
-
-    def _run(self, x: torch.Tensor | Sequence[torch.Tensor], last_only: bool) -> list[torch.Tensor]:
-        first = x if isinstance(x, torch.Tensor) else x[0]
-        if packed.active(self, first):
-            return self._run_packed(x, last_only)
         x = self.stack_streams(x)
         features = [F.relu(self.bn1(self.conv1(x)), inplace=True)]
         out = self.maxpool(features[0])
@@ -335,46 +300,9 @@ class ResNetTrunk(nn.Module):
             features.append(out)
         return features
 
-    def _run_packed(self, x: torch.Tensor | Sequence[torch.Tensor], last_only: bool) -> list[torch.Tensor]:
-        multi = isinstance(self.bn1, StreamBatchNorm2d)
-        if multi:
-            stem, out = self._stem_per_stream(x, keep_stem=not last_only)
-        else:
-            stem = packed.conv(self.conv1, self.stack_streams(x), self.bn1, post="relu")
-            out = self.maxpool(stem)
-        # With per-stream BNs the streams are now stacked on the channel dim, so that each shared conv is
-        # ONE grouped oneDNN call with the streams' BNs folded in; back to the batch dim on the way out.
-        levels = []
-        for layer in (self.layer1, self.layer2, self.layer3, self.layer4):
-            for block in layer:
-                out = block.forward_packed(out)
-            levels.append(out)
-        if last_only:
-            levels = levels[-1:]
-        if multi:
-            levels = [packed.channels_to_streams(f, self.num_streams) for f in levels]
-        return levels if last_only else [stem, *levels]
-
-    def _stem_per_stream(
-        self, x: torch.Tensor | Sequence[torch.Tensor], keep_stem: bool
-    ) -> tuple[torch.Tensor | None, torch.Tensor]:
-        """Stem of a multi-stream trunk, one oneDNN call per stream with its BN folded in.
-
-        The 7×7 conv on 6 channels runs ~25 % faster so than batched and ~40 % faster than grouped.
-        Returns the stem features ``(S·B, 64, H/2, W/2)`` (``None`` unless ``keep_stem``) and the
-        max-pooled input of layer1 with the streams on channels, ``(B, S·64, H/4, W/4)``.
-        """
-        if isinstance(x, torch.Tensor):
-            streams = list(self.stack_streams(x).chunk(self.num_streams, dim=0))
-        else:
-            if len(x) != self.num_streams:
-                raise ValueError(f"trunk expects {self.num_streams} stream tensor(s), got {len(x)}")
-            for stream in x:
-                self._check(stream, f"(B, {self.in_channels}, H, W) per stream")
-            streams = list(x)
-        stems = [packed.conv(self.conv1, s, bn, post="relu") for s, bn in zip(streams, self.bn1)]
-        pooled = torch.cat([self.maxpool(stem) for stem in stems], dim=1)
-        return (torch.cat(stems, dim=0) if keep_stem else None), pooled
+    def encode(self, x: torch.Tensor | Sequence[torch.Tensor]) -> torch.Tensor:
+        """Only the last feature map ``(S·B, 512, H/32, W/32)`` (what the pose nets use)."""
+        return self.forward(x)[-1]
 
     def exchange_modules(self) -> list[tuple[str, ChannelExchange, StreamBatchNorm2d]]:
         """``(block name, exchange, its batch norm)`` for every block with channel exchange."""

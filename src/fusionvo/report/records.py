@@ -8,7 +8,7 @@ A missing or broken record is a job with ``status`` "missing"/"failed", never an
 from __future__ import annotations
 
 import json
-import sys
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -142,9 +142,9 @@ def _is_job_dir(path: Path) -> bool:
     return path.is_dir() and ((path / ".hydra").is_dir() or (path / "metrics.json").is_file())
 
 
-def _job_sort_key(path: Path) -> tuple[int, str]:
-    # Hydra numbers jobs 0, 1, ..., 10: sort numerically, not as strings.
-    return (int(path.name), "") if path.name.isdigit() else (sys.maxsize, path.name)
+def _job_sort_key(path: Path) -> tuple[tuple[int, int | str], ...]:
+    # Hydra numbers jobs 0, 1, ..., 10 (run_study: seed0-0, ..., seed0-10): numbers in numeric order.
+    return tuple((0, int(part)) if part.isdigit() else (1, part) for part in re.split(r"(\d+)", path.name) if part)
 
 
 def read_job(job_dir: Path) -> JobRun:

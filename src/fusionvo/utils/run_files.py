@@ -1,7 +1,8 @@
 """Files of a run directory that fusionvo.train writes besides Hydra's and the loggers' own.
 
-``metrics.json`` (schema in docs/architecture.md, "Run directory") and the constant-straight-motion
-baseline it carries for reference.
+``metrics.json`` (schema in docs/architecture.md, "Run directory"; :func:`json_safe` is the one helper
+that makes a payload strict JSON), the resolved ``config.yaml``, and the constant-straight-motion
+baseline that metrics.json carries for reference.
 """
 
 from __future__ import annotations
@@ -74,12 +75,12 @@ def _straight_motion_results(gt_poses: Mapping[str, np.ndarray], alignment: str)
     }
 
 
-def _json_safe(value: Any) -> Any:
+def json_safe(value: Any) -> Any:
     """Floats that JSON cannot hold (NaN, Inf) become null; NumPy scalars become Python numbers."""
     if isinstance(value, Mapping):
-        return {str(k): _json_safe(v) for k, v in value.items()}
+        return {str(k): json_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
+        return [json_safe(v) for v in value]
     if isinstance(value, (np.floating, float)):
         return float(value) if math.isfinite(float(value)) else None
     if isinstance(value, np.integer):
@@ -92,8 +93,18 @@ def write_metrics_json(run_dir: str | Path, payload: Mapping[str, Any]) -> Path:
     path = Path(run_dir) / METRICS_FILE
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(_json_safe(payload), indent=2, allow_nan=False) + "\n")
+    tmp.write_text(json.dumps(json_safe(payload), indent=2, allow_nan=False) + "\n")
     os.replace(tmp, path)
+    return path
+
+
+def write_resolved_config(run_dir: str | Path, cfg: Any) -> Path:
+    """Write ``<run_dir>/config.yaml``: the composed config with every interpolation resolved."""
+    from omegaconf import OmegaConf
+
+    path = Path(run_dir) / "config.yaml"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(OmegaConf.to_yaml(cfg, resolve=True))
     return path
 
 

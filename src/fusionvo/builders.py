@@ -1,0 +1,110 @@
+"""The objects of a training run, built from a composed ``conf/train.yaml``.
+
+:func:`build_system` (the LightningModule, with the checkpoint meta that rebuilds its nets without Hydra),
+:func:`build_trainer` (the Trainer with the configured callbacks and loggers), and the pieces of a run that
+need them: the checkpoint the test stage uses, the config handed to the loggers, the CPU allocator setting.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from fusionvo.utils.cli import root_cause
+
+log = logging.getLogger(__name__)
+
+
+def _kwargs_of(node: DictConfig, drop: Sequence[str] = ("_target_", "_partial_")) -> dict[str, Any]:
+    kwargs = OmegaConf.to_container(node, resolve=True)
+    assert isinstance(kwargs, dict)
+    return {k: v for k, v in kwargs.items() if k not in drop}
+
+
+def checkpoint_meta(cfg: DictConfig) -> dict[str, Any]:
+    """The ``checkpoint["fusionvo"]`` meta that rebuilds both nets without Hydra."""
+    from fusionvo.checkpoint import build_checkpoint_meta
+
+    return build_checkpoint_meta(
+        pose_name=cfg.fusion.name,
+        pose_kwargs=_kwargs_of(cfg.fusion.pose_net, drop=("_target_", "_partial_", "name")),
+        depth_kwargs=_kwargs_of(cfg.model.depth_net),
+        image_size=[int(cfg.data.height), int(cfg.data.width)],
+        min_depth=float(cfg.model.min_depth),
+        max_depth=float(cfg.model.max_depth),
+        depth_source=str(cfg.fusion.get("depth_source", "predicted")),
+    )
+
+
+def build_system(cfg: DictConfig, run_dir: str | Path | None = None):
+    """The :class:`~fusionvo.system.FusionVOSystem` of a composed config: ``cfg.model`` instantiated by Hydra
+    (nets, loss, optimiser and scheduler nested), plus the run directory and the checkpoint meta."""
+    from hydra.utils import instantiate
+
+    # _convert_="all": plain lists and dicts, never OmegaConf containers, reach the module (its
+    # hyper-parameters are saved in every checkpoint, which torch.load(weights_only=True) must read)
+    try:
+        return instantiate(cfg.model, _convert_="all", run_dir=run_dir, checkpoint_meta=checkpoint_meta(cfg))
+    except Exception as err:  # Hydra wraps the constructor's error: raise that one (one line for the user)
+        raise root_cause(err) from None
+
+
+def instantiate_all(section: DictConfig | None, what: str) -> list[Any]:
+    """Every ``_target_`` node of a config section (``callbacks``, ``logger``); null entries are off."""
+    from hydra.utils import instantiate
+
+    objects = []
+    for key, node in (section or {}).items():
+        if isinstance(node, DictConfig) and "_target_" in node:
+            log.debug("instantiating %s %s <%s>", what, key, node._target_)
+            objects.append(instantiate(node))
+    return objects
+
+
+def build_trainer(cfg: DictConfig):
+    """The Lightning Trainer with the configured callbacks and loggers."""
+    from hydra.utils import instantiate
+    from lightning.pytorch.callbacks import ProgressBar
+
+    callbacks = instantiate_all(cfg.get("callbacks"), "callback")
+    if not cfg.trainer.get("enable_progress_bar", True):
+        # trainer.enable_progress_bar=false means "no bar": drop the configured one rather than
+        # letting Lightning reject the combination.
+        callbacks = [c for c in callbacks if not isinstance(c, ProgressBar)]
+    loggers = instantiate_all(cfg.get("logger"), "logger")
+    return instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
+
+
+def log_config(trainer: Any, cfg: DictConfig) -> None:
+    """Hand the resolved config to every logger as its hyper-parameters."""
+    config = OmegaConf.to_container(cfg, resolve=True)
+    for logger in trainer.loggers:
+        logger.log_hyperparams(config)
+
+
+def tested_checkpoint(trainer: Any) -> str | None:
+    """The checkpoint to test after fit: the validation's best, else ``last.ckpt``, else None (none written)."""
+    from lightning.pytorch.callbacks import ModelCheckpoint
+
+    from fusionvo.callbacks import LastCheckpoint
+
+    checkpoints = [c for c in trainer.callbacks if isinstance(c, ModelCheckpoint)]
+    best = [c for c in checkpoints if not isinstance(c, LastCheckpoint)]
+    last = [c for c in checkpoints if isinstance(c, LastCheckpoint)]
+    for callback in (*best, *last):
+        if callback.best_model_path and Path(callback.best_model_path).is_file():
+            return callback.best_model_path
+    return None
+
+
+def configure_cpu_allocator(cfg: DictConfig) -> None:
+    """``tune_cpu_allocator: true``: glibc keeps freed memory (~2 GB) and serves big blocks from the heap."""
+    if cfg.get("tune_cpu_allocator", False):
+        from fusionvo.models import tune_cpu_allocator
+
+        if not tune_cpu_allocator(max_cached_bytes=(1 << 31) - 1, heap_only=True):
+            log.info("tune_cpu_allocator: no glibc here, the allocator is left as it is")

@@ -1,0 +1,121 @@
+"""Pair inference, the one pipeline from frames to relative motions: the test stage
+(``fusionvo.system``) and ``fusionvo.odometry`` both run it.
+
+For consecutive frames t, t+1, … the depth net runs once per frame, the pose net once per pair
+(target t, source t+1) and gives ``T_t→t+1``; the relative motion is ``M_t = T_t→t+1^-1`` in float64
+(docs/architecture.md). Numerics follow the nets as given (their dtype, memory format, an enclosing
+autocast); only the pose-vector → motion conversion runs in float64 with autocast off.
+
+Imports ``fusionvo.geometry`` only (the nets come in as arguments): no Lightning, data or metrics.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import nn
+
+from fusionvo.geometry import invert_transform, pose_vec_to_mat
+
+
+class ClipInference(NamedTuple):
+    """``disp``: ``(F, 1, H, W)`` float32 scale-0 disparity of every frame of the clip;
+    ``motions``: ``(F-1, 4, 4)`` float64 ``M_t`` of its consecutive pairs."""
+
+    disp: torch.Tensor
+    motions: torch.Tensor
+
+
+class PairInference(NamedTuple):
+    """``disp``: ``(B, 2, 1, H, W)`` float32 scale-0 disparities of frames t, t+1 of every pair;
+    ``motions``: ``(B, 4, 4)`` float64 ``M_t``."""
+
+    disp: torch.Tensor
+    motions: torch.Tensor
+
+
+def frame_disparities(depth_net: nn.Module, frames: torch.Tensor) -> torch.Tensor:
+    """Scale-0 disparity ``(F, 1, H, W)`` float32 of frames ``(F, 3, H, W)`` in [0, 1]: one depth-net call."""
+    return depth_net(frames).disp[0].float()
+
+
+def pair_motions(
+    pose_net: nn.Module,
+    rgb_t: torch.Tensor,
+    rgb_next: torch.Tensor,
+    disp_t: torch.Tensor | None,
+    disp_next: torch.Tensor | None,
+) -> torch.Tensor:
+    """``M_t = T_t→t+1^-1`` ``(B, 4, 4)`` float64 of pairs (t, t+1): ONE pose-net call, target t, source t+1.
+
+    ``rgb_*``: ``(B, 3, H, W)``; ``disp_*``: ``(B, 1, H, W)`` (``None`` for a net that does not use depth).
+    """
+    vec = pose_net(rgb_t, rgb_next, disp_t, disp_next)
+    rotation = getattr(pose_net, "rotation", "axisangle")
+    with torch.autocast(vec.device.type, enabled=False):  # an enclosing autocast would round to bf16
+        return invert_transform(pose_vec_to_mat(vec.double(), rotation))
+
+
+def infer_clip(
+    depth_net: nn.Module,
+    pose_net: nn.Module,
+    frames: torch.Tensor,
+    known_disp: torch.Tensor | None = None,
+    pose_disp: torch.Tensor | None = None,
+) -> ClipInference:
+    """Consecutive frames ``(F, 3, H, W)`` (F ≥ 2): disparities and the motions of the F-1 pairs.
+
+    Args:
+        known_disp: ``(K, 1, H, W)`` disparities of the first K frames, already computed (the last
+            frame of the previous clip): the depth net runs on the other F-K frames only.
+        pose_disp: ``(F, 1, H, W)`` disparities to feed the pose net instead of the depth net's (the
+            ground-truth depth source); the returned ``disp`` is still the depth net's.
+    """
+    if frames.shape[0] < 2:
+        raise ValueError(f"a clip needs at least 2 frames for one pair, got {frames.shape[0]}")
+    known = 0 if known_disp is None else known_disp.shape[0]
+    disp = frame_disparities(depth_net, frames[known:])
+    if known_disp is not None:
+        disp = torch.cat([known_disp.float(), disp])
+    feed = disp if pose_disp is None else pose_disp
+    return ClipInference(disp, pair_motions(pose_net, frames[:-1], frames[1:], feed[:-1], feed[1:]))
+
+
+def consecutive_pairs(seq_id: torch.Tensor, index: torch.Tensor) -> bool:
+    """Whether pairs ``(B,)`` ``seq_id``/``index`` (frame t of each pair) are (t, t+1), (t+1, t+2), … of one
+    sequence, so that they hold B+1 distinct frames (what sequential loaders give; not DDP's shards)."""
+    return seq_id.shape[0] > 1 and bool(((seq_id[1:] == seq_id[:-1]) & (index[1:] == index[:-1] + 1)).all())
+
+
+def pair_disparities(depth_net: nn.Module, frames: torch.Tensor, consecutive: bool) -> torch.Tensor:
+    """Scale-0 disparities ``(B, 2, 1, H, W)`` of pairs ``frames (B, 2, 3, H, W)``: one depth-net call on
+    the B+1 distinct frames of ``consecutive`` pairs, else on all 2B frames."""
+    if consecutive:
+        disp = frame_disparities(depth_net, torch.cat([frames[:, 0], frames[-1:, 1]]))
+        return torch.stack([disp[:-1], disp[1:]], dim=1)
+    return frame_disparities(depth_net, frames.flatten(0, 1)).unflatten(0, tuple(frames.shape[:2]))
+
+
+def infer_pairs(
+    depth_net: nn.Module,
+    pose_net: nn.Module,
+    frames: torch.Tensor,
+    consecutive: bool,
+    pose_disp: torch.Tensor | None = None,
+) -> PairInference:
+    """A batch of pairs ``frames (B, 2, 3, H, W)`` (t, t+1): disparities and motions ``M_t``.
+
+    ``consecutive`` pairs (see :func:`consecutive_pairs`) run as one clip of B+1 frames
+    (:func:`infer_clip`), others with the depth net on all 2B frames. ``pose_disp``: ``(B, 2, 1, H, W)``
+    disparities for the pose net instead of the depth net's (the ground-truth depth source).
+    """
+    if consecutive:
+        clip = infer_clip(
+            depth_net, pose_net, torch.cat([frames[:, 0], frames[-1:, 1]]),
+            pose_disp=None if pose_disp is None else torch.cat([pose_disp[:, 0], pose_disp[-1:, 1]]),
+        )  # fmt: skip
+        return PairInference(torch.stack([clip.disp[:-1], clip.disp[1:]], dim=1), clip.motions)
+    disp = pair_disparities(depth_net, frames, consecutive=False)
+    feed = disp if pose_disp is None else pose_disp
+    return PairInference(disp, pair_motions(pose_net, frames[:, 0], frames[:, 1], feed[:, 0], feed[:, 1]))

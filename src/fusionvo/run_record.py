@@ -1,0 +1,152 @@
+"""The run record: what a training job's ``metrics.json`` holds (docs/architecture.md, "Run directory").
+
+:class:`RunRecord` is built by ``fusionvo.train`` (:meth:`RunRecord.of_config`, then the fit and test
+results), or for a failed job by :meth:`RunRecord.failed`; :func:`completed_record` reads it back for
+``skip_completed``. :func:`print_results` shows its test metrics.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig
+
+from fusionvo.utils.run_files import METRICS_FILE, json_safe, write_metrics_json
+
+# keys of a finished job's record that are left out when there is nothing to say (no depth GT, no test)
+OPTIONAL_KEYS = ("test_depth", "test_conditions", "baseline_straight_conditions")
+# a failed job's record: the header, the error, and nothing measured
+FAILED_KEYS = ("fusion", "variant", "seed", "experiment", "config_hash", "provenance", "status", "error",
+               "test", "baseline_straight", "best_val", "train_seconds")
+
+
+@dataclass
+class RunRecord:
+    """One job's ``metrics.json``; the field order is the file's key order. Metrics blocks are
+    ``{"09": {t_rel, r_rel, ate_rmse, rpe_trans, rpe_rot}, ..., "average": {...}}``."""
+
+    fusion: str | None = None
+    variant: str | None = None
+    seed: int | None = None
+    experiment: str | None = None
+    config_hash: str | None = None
+    provenance: dict[str, Any] | None = None
+    status: str = "ok"  # "ok" | "failed"
+    error: str | None = None  # "<ExceptionType>: <message>" of a failed job
+    val_is_test: bool = False
+    test: dict[str, Any] | None = None
+    baseline_straight: dict[str, Any] | None = None
+    best_val: dict[str, Any] | None = None  # {"average", "sequences", "epoch", "step"}
+    train_seconds: float | None = None
+    checkpoint: str | None = None  # the checkpoint the test stage used
+    depth_source: str | None = None
+    depth_init: str | None = None
+    exchange: dict[str, Any] | None = None
+    test_depth: dict[str, Any] | None = None
+    test_conditions: dict[str, Any] | None = None
+    baseline_straight_conditions: dict[str, Any] | None = None
+
+    @classmethod
+    def of_config(cls, cfg: DictConfig, **values: Any) -> RunRecord:
+        """The record of a job of ``cfg``: what it is (fusion, variant, seed, study, config hash, provenance)."""
+        from fusionvo.utils.provenance import config_hash, provenance
+
+        return cls(fusion=cfg.fusion.get("name") if cfg.get("fusion") else None, variant=cfg.get("variant_name"),
+                   seed=cfg.get("seed"), experiment=cfg.get("experiment_name"), config_hash=config_hash(cfg),
+                   provenance=provenance(), **values)
+
+    @classmethod
+    def failed(cls, cfg: DictConfig, err: BaseException) -> RunRecord:
+        """A failed job's record: status, the error, and nothing measured."""
+        return cls.of_config(cfg, status="failed", error=f"{type(err).__name__}: {err}")
+
+    def add_test(self, system: Any, datamodule: Any) -> None:
+        """The test stage's results (after ``trainer.test``) and the straight-motion baselines of its sequences."""
+        from fusionvo.utils.run_files import straight_motion_baseline, straight_motion_conditions
+
+        alignment = system.hparams.alignment
+        self.test, self.exchange = system.test_results, system.test_exchange
+        self.test_depth, self.test_conditions = system.test_depth_results, system.test_conditions
+        self.baseline_straight = straight_motion_baseline(datamodule.gt_poses("test"), alignment=alignment)
+        self.baseline_straight_conditions = straight_motion_conditions(
+            datamodule.gt_poses("test"), datamodule.frame_conditions("test"), alignment=alignment
+        )
+
+    def objective(self, key: str) -> float:
+        """The sweeper's value: the best validation average of ``key``, else the test average, else NaN."""
+        for source in (self.best_val, self.test):
+            if source and source.get("average") and source["average"].get(key) is not None:
+                return float(source["average"][key])
+        return float("nan")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``metrics.json`` layout with the values as they are (NaN kept)."""
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        if self.status == "failed":
+            return {k: v for k, v in values.items() if k in FAILED_KEYS}
+        return {k: v for k, v in values.items() if not (k in OPTIONAL_KEYS and v is None)}
+
+    def to_json(self) -> dict[str, Any]:
+        """:meth:`to_dict` as JSON can hold it (NaN and Inf as null, NumPy scalars as numbers)."""
+        return json_safe(self.to_dict())
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> RunRecord:
+        """The record of a parsed ``metrics.json`` (keys it does not know are ignored, missing ones are None)."""
+        if not isinstance(data, Mapping):
+            raise ValueError(f"a run record is a JSON object, got {type(data).__name__}")
+        return cls(**{f.name: data[f.name] for f in fields(cls) if f.name in data})
+
+    def write(self, run_dir: str | Path) -> Path:
+        """Write ``<run_dir>/metrics.json`` (atomically)."""
+        return write_metrics_json(run_dir, self.to_dict())
+
+
+def completed_record(cfg: DictConfig) -> RunRecord | None:
+    """``skip_completed``: the run dir's ``metrics.json`` when it records this very config as done.
+
+    Done means status ``ok``, or ``failed`` while ``skip_failed`` is on (a failed job is retried
+    only on request); a record of another config, or none (a job killed in flight), means: run it.
+    """
+    from fusionvo.utils.provenance import config_hash
+
+    path = Path(cfg.paths.output_dir) / METRICS_FILE
+    if not cfg.get("skip_completed", False) or not path.is_file():
+        return None
+    try:
+        record = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return None
+    done = {"ok", "failed"} if cfg.get("skip_failed", True) else {"ok"}
+    if not isinstance(record, dict) or record.get("status") not in done or record.get("config_hash") != config_hash(cfg):
+        return None
+    return RunRecord.from_json(record)
+
+
+def print_results(record: RunRecord) -> None:
+    """The test metrics per sequence, their average and the straight-motion baseline (rich table)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    if not record.test:
+        return
+    keys = ("ate_rmse", "t_rel", "r_rel", "rpe_trans", "rpe_rot")
+    table = Table(title=f"{record.fusion} (seed {record.seed}): test odometry")
+    table.add_column("sequence")
+    for key, unit in zip(keys, ("m", "%", "deg/100m", "m", "deg")):
+        table.add_column(f"{key} ({unit})", justify="right")
+
+    def cells(metrics: dict[str, float]) -> list[str]:
+        return [f"{metrics[k]:.3f}" if metrics.get(k) is not None and math.isfinite(metrics[k]) else "n/a"
+                for k in keys]
+
+    for seq, metrics in record.test.items():
+        table.add_row(seq, *cells(metrics), style="bold" if seq == "average" else None)
+    if record.baseline_straight:
+        table.add_row("straight motion (avg)", *cells(record.baseline_straight["average"]), style="dim")
+    Console(stderr=False).print(table)
