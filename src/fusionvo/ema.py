@@ -59,7 +59,7 @@ class WeightEMA:
         """Exchange the nets' weights and the average (call twice to undo)."""
         for live, average in zip(self._live, self.average):
             held = live.clone()
-            live.copy_(average)  # in place: bumps version counters, so packed weights are rebuilt
+            live.copy_(average)  # in place: the optimiser keeps holding the same Parameter objects
             average.copy_(held)
         self.swapped = not self.swapped
 

@@ -24,7 +24,7 @@ from torch import nn
 from fusionvo import plots
 from fusionvo.checkpoint import EMA_KEY, load_depth_init
 from fusionvo.ema import WeightEMA
-from fusionvo.geometry import depth_to_disp, disp_to_depth, invert_transform, pose_vec_to_mat
+from fusionvo.geometry import depth_to_disp, disp_to_depth, pose_vec_to_mat
 from fusionvo.inference import consecutive_pairs, infer_pairs
 from fusionvo.inference import pair_disparities as _pair_disparities
 from fusionvo.losses import LossOutput, SelfSupervisedLoss
@@ -245,9 +245,7 @@ class FusionVOSystem(pl.LightningModule):
 
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
         """Relative motion ``M_t = T_t→t+1^-1`` ``(B, 4, 4)`` of pairs ``frames (B, 2, 3, H, W)``."""
-        disps = self.predict_disparities(frames)[0]
-        (T,) = self.predict_poses(frames[:, 0], [frames[:, 1]], disps[:, 0], [disps[:, 1]])
-        return invert_transform(T)
+        return infer_pairs(self.depth_net, self.pose_net, frames, consecutive=False).motions
 
     # -------------------------------------------------------------- training
 
