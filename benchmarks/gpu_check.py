@@ -10,7 +10,8 @@ its log and metrics.json are copied into DIR):
 
 1. **Training step of the paper's setting**: 192×640, batch 12, ``mlf``, the real loss, Adam, in
    bf16-mixed and fp32 (``benchmarks/train_throughput.py``'s step, synchronised on CUDA), median s/step
-   after 2 warm-up steps, samples/s and peak GPU memory.
+   after 2 warm-up steps, samples/s and peak GPU memory; and bf16-mixed with ``model.compile=true``
+   (``torch.compile`` of both nets and the loss), its first step's time (compiling included) beside it.
 2. **Pose inference per pair**, batch 1, 192×640, fp32 and bf16 weights: the mlf pose net alone, and the
    whole pair (depth net on both frames + pose net). The paper reports 27 ms on a GTX 1080Ti.
 3. **End to end**: ``fusionvo.train experiment=paper_kitti`` on a paper-sized (192×640) synthetic
@@ -57,22 +58,25 @@ def environment(cuda: bool) -> dict:
 
 
 def training_steps(smoke: bool, steps: int) -> list[dict]:
-    """Part 1: one row per precision, each in a fresh subprocess (its own peak memory and cuDNN state)."""
+    """Part 1: one row per (precision, model.compile), each in a fresh subprocess (its own peak memory and
+    cuDNN state). The smoke run compiles the loss only: compiling the nets takes minutes on 2 CPU cores."""
     size, batch = (SMOKE_SIZE, SMOKE_BATCH) if smoke else (PAPER_SIZE, PAPER_BATCH)
+    compiled = "[loss]" if smoke else "true"
     rows = []
-    for precision in ("bf16", "fp32"):
+    for precision, compile_value in (("bf16", "false"), ("fp32", "false"), ("bf16", compiled)):
+        overrides = ("tune_cpu_allocator=false", f"model.compile={compile_value}")
         code = (
             "import json, train_throughput as t; "
             f"print(json.dumps(t.run_child('mlf', {size[0]}, {size[1]}, {precision!r}, {steps}, 2, batch={batch}, "
-            f"accelerator={'cpu' if smoke else 'gpu'!r}, overrides=('tune_cpu_allocator=false',))))"
+            f"accelerator={'cpu' if smoke else 'gpu'!r}, overrides={overrides!r})))"
         )
         done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO / "benchmarks",
                               env={**os.environ, "PYTHONWARNINGS": "ignore"}, timeout=900)
         lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
         if done.returncode != 0 or not lines:
-            rows.append({"precision": precision, "error": (done.stderr or done.stdout)[-1500:]})
+            rows.append({"precision": precision, "compile": compile_value, "error": (done.stderr or done.stdout)[-1500:]})
         else:
-            rows.append(json.loads(lines[-1]))
+            rows.append({**json.loads(lines[-1]), "compile": compile_value})
     return rows
 
 
@@ -181,16 +185,22 @@ def markdown(report: dict) -> str:
              + (" — **smoke run on CPU at toy sizes: the figures mean nothing**" if report["smoke"] else ""), ""]
     if "train_step" in report:
         lines += ["## Training step (mlf, real loss, Adam)", "",
-                  "| precision | size | batch | median s/step | samples/s | peak GPU MiB |", "|---|---|---|---|---|---|"]
+                  "| precision | model.compile | size | batch | median s/step | first step s | samples/s | peak GPU MiB |",
+                  "|---|---|---|---|---|---|---|---|"]
         for r in report["train_step"]:
             if "error" in r:
-                lines.append(f"| {r['precision']} | failed: {r['error'].splitlines()[-1] if r['error'] else '?'} |")
+                lines.append(f"| {r['precision']} | {r.get('compile', 'false')} | failed: "
+                             f"{r['error'].splitlines()[-1] if r['error'] else '?'} |")
                 continue
-            lines.append(f"| {r['precision']} | {r['height']}x{r['width']} | {r['batch']} | {_fmt(r['seconds_per_step'], 3)} "
+            lines.append(f"| {r['precision']} | {r.get('compile', 'false')} | {r['height']}x{r['width']} | {r['batch']} "
+                         f"| {_fmt(r['seconds_per_step'], 3)} | {_fmt(r.get('first_step_s', '—'), 1)} "
                          f"| {_fmt(r['samples_per_s'], 1)} | {_fmt(r.get('peak_gpu_mib', '—'), 0)} |")
-        by = {r["precision"]: r["seconds_per_step"] for r in report["train_step"] if "error" not in r}
-        if {"bf16", "fp32"} <= set(by):
-            lines += ["", f"bf16-mixed / fp32 step: {by['bf16'] / by['fp32']:.2f}"]
+        by = {(r["precision"], r.get("compile", "false") != "false"): r["seconds_per_step"]
+              for r in report["train_step"] if "error" not in r}
+        if {("bf16", False), ("fp32", False)} <= set(by):
+            lines += ["", f"bf16-mixed / fp32 step: {by['bf16', False] / by['fp32', False]:.2f}"]
+        if {("bf16", False), ("bf16", True)} <= set(by):
+            lines += ["", f"compiled / eager bf16-mixed step: {by['bf16', True] / by['bf16', False]:.2f}"]
         lines.append("")
     if "pose_inference" in report:
         lines += ["## Pose inference per pair (batch 1)", "",

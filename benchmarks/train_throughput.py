@@ -44,9 +44,13 @@ PRECISIONS = {"fp32": "32-true", "bf16": "bf16-mixed"}
 BATCH = 4
 # seconds per batch-4 step of the authors' nets with a trivial loss: (H, W) -> {precision: s}
 REFERENCE_S = {(192, 640): {"fp32": 7.7, "bf16": 4.8}, (64, 192): {"fp32": 0.95}}
-BF16_TARGET_RATIO = 0.6  # bf16-mixed step / fp32 reference step
+BF16_TARGET_RATIO = 0.6  # bf16-mixed step / the authors' fp32 reference step (issue 5)
+IN_RUN_BF16_TARGET = 0.5  # bf16-mixed real-loss step / our own fp32 trivial-loss step, same run (issue 13)
+LOSS_COST_TARGET = 1.15  # real / trivial loss step, both bf16-mixed (issue 13)
 ALLOCATORS = ("tuned", "default")
 LOSSES = ("real", "trivial")
+# model.compile settings (--compile): what the training step runs through torch.compile
+COMPILE = {"off": "false", "loss": "[loss]", "nets": "[depth_net,pose_net]", "all": "true"}
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -155,6 +159,7 @@ def run_child(fusion: str, height: int, width: int, precision: str, steps: int, 
     if loss == "trivial":
         trivial_loss(system.loss)
     ends: list[tuple[float, float]] = []  # (wall, process CPU time) at the end of every iteration
+    fit_start = time.perf_counter()
 
     class StepTimer(pl.Callback):
         def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
@@ -180,7 +185,7 @@ def run_child(fusion: str, height: int, width: int, precision: str, steps: int, 
     peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
     return {
         "fusion": fusion, "loss": loss, "height": height, "width": width, "precision": precision,
-        "steps": len(durations),
+        "steps": len(durations), "first_step_s": ends[0][0] - fit_start,
         "seconds_per_step": seconds, "mean_seconds_per_step": sum(durations) / len(durations),
         "min_seconds_per_step": min(durations), "samples_per_s": batch / seconds, "batch": batch,
         "cpu_seconds_per_step": cpu_seconds, "durations": [round(d, 3) for d in durations],
@@ -194,9 +199,9 @@ def run_child(fusion: str, height: int, width: int, precision: str, steps: int, 
 
 
 def run_configuration(fusion: str, size: tuple[int, int], precision: str, steps: int, warmup: int,
-                      timeout: float, allocator: str = "tuned", loss: str = "real") -> dict:
+                      timeout: float, allocator: str = "tuned", loss: str = "real", compiled: str = "off") -> dict:
     cmd = [sys.executable, __file__, "--child", fusion, f"{size[0]}x{size[1]}", precision, str(steps), str(warmup),
-           allocator, loss]
+           allocator, loss, compiled]
     env = {**os.environ, "PYTHONWARNINGS": "ignore"}
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env, cwd=REPO)
     lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
@@ -220,6 +225,31 @@ def verdict(result: dict) -> str:
     return f"{'met' if ok else 'MISSED'} (≤ {limit:.2f} s)"
 
 
+def ratio_lines(results: list[dict]) -> list[str]:
+    """The in-run ratios: bf16/fp32, tuned/default allocator, compiled/eager, real/trivial loss."""
+    seconds = {(r["fusion"], r["loss"], r["compile"], r["height"], r["width"], r["allocator"], r["precision"]):
+               r["seconds_per_step"] for r in results}
+    lines = []
+    for (fusion, loss, comp, h, w, allocator, precision), value in seconds.items():
+        name = f"{fusion} {h}x{w} {loss} loss, compile {comp} ({allocator} allocator)"
+        if precision == "bf16" and (fp32 := seconds.get((fusion, loss, comp, h, w, allocator, "fp32"))):
+            lines.append(f"{name}: bf16-mixed / fp32 = {value / fp32:.2f}")
+        if allocator == "tuned" and (default := seconds.get((fusion, loss, comp, h, w, "default", precision))):
+            lines.append(f"{name} {precision}: tuned / default allocator = {value / default:.2f}")
+        if comp != "off" and (eager := seconds.get((fusion, loss, "off", h, w, allocator, precision))):
+            lines.append(f"{name} {precision}: compiled / eager = {value / eager:.2f}")
+        if loss != "real" or not (trivial := seconds.get((fusion, "trivial", "off", h, w, allocator, "fp32"))):
+            continue
+        limit = 1.0 if precision == "fp32" else IN_RUN_BF16_TARGET
+        line = (f"{name} {precision}, in-run reference: real loss / trivial-loss fp32 step = {value / trivial:.2f} "
+                f"(target ≤ {limit:.2f})")
+        same = seconds.get((fusion, "trivial", "off", h, w, allocator, precision))
+        if same is not None and precision != "fp32":
+            line += f"; real / trivial at {precision} = {value / same:.2f} (target ≤ {LOSS_COST_TARGET:.2f})"
+        lines.append(line)
+    return lines
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--fusions", type=parse_list(FUSIONS), default=list(FUSIONS))
@@ -241,16 +271,19 @@ def main(argv: list[str] | None = None) -> None:
                         help="real: the self-supervised loss; trivial: the issue's reference (a mean of the "
                              "outputs, no warping) on the same nets, measured in this run; both: each, and "
                              "their ratio")
-    parser.add_argument("--child", nargs=7,
-                        metavar=("FUSION", "HxW", "PRECISION", "STEPS", "WARMUP", "ALLOCATOR", "LOSS"),
+    parser.add_argument("--compile", type=parse_list(tuple(COMPILE)), default=["off"],
+                        help="comma list of off,loss,nets,all: model.compile for the real loss (the trivial "
+                             "loss runs uncompiled); the first step's time (compiling included) is printed")
+    parser.add_argument("--child", nargs=8,
+                        metavar=("FUSION", "HxW", "PRECISION", "STEPS", "WARMUP", "ALLOCATOR", "LOSS", "COMPILE"),
                         help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
-        fusion, size, precision, steps, warmup, allocator, loss = args.child
+        fusion, size, precision, steps, warmup, allocator, loss, compiled = args.child
         height, width = parse_size(size)
-        allocator_override = (f"tune_cpu_allocator={str(allocator == 'tuned').lower()}",)
-        print(json.dumps(run_child(fusion, height, width, precision, int(steps), int(warmup), loss,
-                                   overrides=allocator_override)))
+        overrides = (f"tune_cpu_allocator={str(allocator == 'tuned').lower()}", f"model.compile={COMPILE[compiled]}")
+        result = run_child(fusion, height, width, precision, int(steps), int(warmup), loss, overrides=overrides)
+        print(json.dumps({**result, "compile": compiled}))
         return
     if args.steps < 1 or args.warmup < 1:
         parser.error("--steps and --warmup must be >= 1")
@@ -262,56 +295,43 @@ def main(argv: list[str] | None = None) -> None:
     console = Console()
     allocators = ALLOCATORS if args.allocator == "both" else (args.allocator,)
     losses = LOSSES if args.loss == "both" else (args.loss,)
-    configs = [(f, s, p, a, lo) for s in args.sizes for f in args.fusions for p in args.precision
-               for a in allocators for lo in losses]
+    configs = [(f, s, p, a, lo, c) for s in args.sizes for f in args.fusions for p in args.precision
+               for a in allocators for lo in losses for c in (args.compile if lo == "real" else ["off"])]
     load_before = os.getloadavg()
     results = []
     with Progress(console=console, transient=True) as progress:
         task = progress.add_task("training steps", total=len(configs))
-        for fusion, size, precision, allocator, loss in configs:
+        for fusion, size, precision, allocator, loss, compiled in configs:
             progress.update(task, description=f"{fusion} {size[0]}x{size[1]} {precision} ({allocator} allocator, "
-                                              f"{loss} loss)")
+                                              f"{loss} loss, compile {compiled})")
             results.append(run_configuration(fusion, size, precision, args.steps, args.warmup, args.timeout,
-                                             allocator, loss))
+                                             allocator, loss, compiled))
             progress.advance(task)
 
     table = Table(title=f"training step, batch {BATCH} × 3 frames, CPU ({os.cpu_count()} cores), "
                         f"{args.steps} timed steps after {args.warmup} warm-up")
-    for column in ("fusion", "loss", "size", "precision", "allocator", "median s/step", "mean s/step", "min s/step", "CPU s/step", "samples/s",
-                   "peak RSS (MiB)", "vs fp32 ref", "vs same-precision ref", "target (mlf)"):
-        table.add_column(column, justify="right" if column not in ("fusion", "loss", "precision", "allocator") else "left",
-                         no_wrap=True)
+    left = ("fusion", "loss", "compile", "precision", "allocator")
+    for column in ("fusion", "loss", "compile", "size", "precision", "allocator", "median s/step", "mean s/step",
+                   "min s/step", "CPU s/step", "samples/s", "1st step s", "peak RSS (MiB)", "vs fp32 ref",
+                   "vs same-precision ref", "target (mlf)"):
+        table.add_column(column, justify="left" if column in left else "right", no_wrap=True)
     for r in results:
         refs = REFERENCE_S.get((r["height"], r["width"]), {})
         table.add_row(
-            r["fusion"], r["loss"], f"{r['height']}x{r['width']}", r["precision"], r["allocator"], f"{r['seconds_per_step']:.2f}",
-            f"{r['mean_seconds_per_step']:.2f}", f"{r['min_seconds_per_step']:.2f}", f"{r['cpu_seconds_per_step']:.2f}", f"{r['samples_per_s']:.2f}", f"{r['peak_rss_mib']:.0f}", ratio_text(r["seconds_per_step"], refs.get("fp32")),
+            r["fusion"], r["loss"], r["compile"], f"{r['height']}x{r['width']}", r["precision"], r["allocator"],
+            f"{r['seconds_per_step']:.2f}", f"{r['mean_seconds_per_step']:.2f}", f"{r['min_seconds_per_step']:.2f}",
+            f"{r['cpu_seconds_per_step']:.2f}", f"{r['samples_per_s']:.2f}", f"{r['first_step_s']:.1f}",
+            f"{r['peak_rss_mib']:.0f}", ratio_text(r["seconds_per_step"], refs.get("fp32")),
             ratio_text(r["seconds_per_step"], refs.get(r["precision"])), verdict(r),
         )
     if not console.is_terminal:
-        console.width = max(console.width, 200)  # pipes and logs: never fold the figures
+        console.width = max(console.width, 220)  # pipes and logs: never fold the figures
     console.print(table)
     load_after = os.getloadavg()
     console.print(f"1-min load average: {load_before[0]:.1f} before, {load_after[0]:.1f} after, on "
                   f"{os.cpu_count()} cores (a shared machine inflates s/step; CPU s/step much less)")
     console.print("reference: authors' nets, trivial loss: 192x640 fp32 7.7 s, bf16 autocast 4.8 s; 64x192 fp32 0.95 s")
-    seconds = {(r["fusion"], r["loss"], r["height"], r["width"], r["allocator"], r["precision"]): r["seconds_per_step"]
-               for r in results}
-    for (fusion, loss, h, w, allocator, precision), value in seconds.items():
-        if precision == "bf16" and (fp32 := seconds.get((fusion, loss, h, w, allocator, "fp32"))):
-            console.print(f"{fusion} {h}x{w} {loss} loss ({allocator} allocator): bf16-mixed / fp32 = {value / fp32:.2f}")
-    for (fusion, loss, h, w, allocator, precision), value in seconds.items():
-        if allocator == "tuned" and (default := seconds.get((fusion, loss, h, w, "default", precision))):
-            console.print(f"{fusion} {h}x{w} {precision} {loss} loss: tuned / default allocator = {value / default:.2f}")
-    for (fusion, loss, h, w, allocator, precision), value in seconds.items():
-        if loss != "real" or not (trivial := seconds.get((fusion, "trivial", h, w, allocator, "fp32"))):
-            continue
-        same = seconds.get((fusion, "trivial", h, w, allocator, precision))
-        limit = 1.0 if precision == "fp32" else BF16_TARGET_RATIO
-        line = (f"{fusion} {h}x{w} {precision} ({allocator} allocator), in-run reference: real loss / trivial-loss "
-                f"fp32 step = {value / trivial:.2f} (target ≤ {limit:.2f})")
-        if same is not None and precision != "fp32":
-            line += f"; real / trivial at {precision} = {value / same:.2f}"
+    for line in ratio_lines(results):
         console.print(line)
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=2) + "\n")

@@ -33,8 +33,8 @@ def test_smoke_run_measures_every_part_and_writes_the_report(tmp_path: Path) -> 
     report = json.loads((out / "gpu_check.json").read_text())
     assert report["smoke"] is True
 
-    steps = {row["precision"]: row for row in report["train_step"]}
-    assert set(steps) == {"bf16", "fp32"}
+    steps = {(row["precision"], row["compile"]): row for row in report["train_step"]}
+    assert set(steps) == {("bf16", "false"), ("fp32", "false"), ("bf16", "[loss]")}
     for row in steps.values():
         assert "error" not in row, row.get("error")
         assert row["batch"] == 2 and (row["height"], row["width"]) == (64, 192)
@@ -56,4 +56,4 @@ def test_smoke_run_measures_every_part_and_writes_the_report(tmp_path: Path) -> 
     assert sorted(p.name for p in out.iterdir()) == [
         "gpu_check.json", "gpu_check.md", "paper_kitti_metrics.json", "paper_kitti_run.log"]
     text = (out / "gpu_check.md").read_text()
-    assert "smoke run on CPU" in text and "## End to end" in text and "| bf16 | 64x192 | 2 |" in text
+    assert "smoke run on CPU" in text and "## End to end" in text and "| bf16 | false | 64x192 | 2 |" in text and "| bf16 | [loss] | 64x192 | 2 |" in text

@@ -47,6 +47,10 @@ depth_init: null
 # No gradient into the depth net for this many first steps: from a depth start, the untrained pose
 # net's first poses would otherwise undo it.
 depth_frozen_steps: 0
+# torch.compile of the training step's calls: false, true (depth_net, pose_net and loss) or a list
+# of those names; validation and test run the plain modules. The first step then takes the compile
+# time (logged). Measured: benchmarks/train_throughput.py --compile, experiments/results/.
+compile: false
 # Conv weights and activations in channels-last layout (oneDNN's and the tensor cores' native one):
 # the same numbers, a faster step (0.83x the step time at 64x192 bf16-mixed on the 2-core CPU).
 channels_last: true

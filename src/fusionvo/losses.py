@@ -23,7 +23,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from fusionvo.geometry import disp_to_depth, sample_with_grid, view_synthesis
+from fusionvo.geometry import disp_to_depth, view_synthesis
 
 # SSIM stabilisers for images in [0, 1] (Wang et al. 2004, K1 = 0.01, K2 = 0.03).
 _SSIM_C1 = 0.01**2
@@ -383,23 +383,26 @@ class SelfSupervisedLoss(nn.Module):
         automask0 = target.new_ones(b, 1, h, w)
         for s in range(self.num_scales):
             depth = disp_to_depth(_upsample(target_disps[s], full), self.min_depth, self.max_depth)[1]
-            warp = view_synthesis(src_stack, depth.repeat(num_src, 1, 1, 1), T_stack, K_rep, K_inv_rep)
+            src_depth = torch.cat(
+                [disp_to_depth(_upsample(d[s], full), self.min_depth, self.max_depth)[1] for d in source_disps],
+                dim=0,
+            )
+            # One warp for the photometric and the geometric term: the source image and its depth are
+            # sampled together (4 channels, one grid_sample and one backward through the grid).
+            warp = view_synthesis(
+                torch.cat([src_stack, src_depth], dim=1), depth.repeat(num_src, 1, 1, 1), T_stack, K_rep, K_inv_rep
+            )
+            warped_rgb, warped_depth = warp.warped.split([3, 1], dim=1)
 
             # Photometric: per-pixel minimum over [identity errors..., reprojection errors...].
-            reproj_err = photometric_error(warp.warped, target_ref, self.ssim_weight).view(
-                num_src, b, 1, h, w
-            )
+            reproj_err = photometric_error(warped_rgb, target_ref, self.ssim_weight).view(num_src, b, 1, h, w)
             candidates = reproj_err if identity_err is None else torch.cat([identity_err, reproj_err], dim=0)
             min_err, argmin = candidates.min(dim=0)
             photometric.append(min_err.mean())
             keep = argmin >= (0 if identity_err is None else num_src)  # (B, 1, H, W): reprojection won
 
             # Geometric consistency: per-pixel min over the sources that see the pixel, on kept pixels.
-            src_depth = torch.cat(
-                [disp_to_depth(_upsample(d[s], full), self.min_depth, self.max_depth)[1] for d in source_disps],
-                dim=0,
-            )
-            gc = geometric_consistency(warp.projected_depth, sample_with_grid(src_depth, warp.grid))
+            gc = geometric_consistency(warp.projected_depth, warped_depth)
             valid = warp.valid.view(num_src, b, 1, h, w)
             gc = torch.where(valid, gc.view(num_src, b, 1, h, w), torch.ones_like(min_err)).min(dim=0).values
             mask = (valid.any(dim=0) & keep).to(gc.dtype)
@@ -414,7 +417,7 @@ class SelfSupervisedLoss(nn.Module):
             smoothness.append(smoothness_loss(disp_s, image_s) / 2**s)
 
             if s == 0:
-                warped0 = [x.detach() for x in warp.warped.chunk(num_src, dim=0)]
+                warped0 = [x.detach() for x in warped_rgb.chunk(num_src, dim=0)]
                 automask0 = keep.to(target.dtype).detach()
 
         reg = (

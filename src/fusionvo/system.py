@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import tempfile
+import time
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -40,6 +41,7 @@ SchedulerFactory = Callable[[torch.optim.Optimizer], Any]
 
 ODOMETRY_KEYS = ("t_rel", "r_rel", "ate_rmse", "rpe_trans", "rpe_rot")
 DEPTH_SOURCES = ("predicted", "ground_truth")
+COMPILE_TARGETS = ("depth_net", "pose_net", "loss")
 
 
 class FusionVOSystem(pl.LightningModule):
@@ -71,6 +73,9 @@ class FusionVOSystem(pl.LightningModule):
             this decay (:class:`fusionvo.ema.WeightEMA`); None: the weights as trained.
         select_on: the validation average (one of ``ODOMETRY_KEYS``, lower is better) that ``best_val``
             follows; ``callbacks.model_checkpoint.monitor`` follows the same key in the configs.
+        compile: ``torch.compile`` the training step's calls of these (``depth_net``, ``pose_net``,
+            ``loss``; True: all three, False: none). Validation and test run the plain modules, so
+            only the training shapes compile; the weights are the same objects, checkpoints unchanged.
         channels_last: keep the nets' conv weights (hence their activations) in channels-last layout,
             oneDNN's and the tensor cores' native one: the same numbers, a faster step.
         fusion: the pose net's registry name (``mlf`` also logs channel-exchange fractions).
@@ -98,6 +103,7 @@ class FusionVOSystem(pl.LightningModule):
         depth_source: str = "predicted",
         depth_init: str | Path | None = None,
         depth_frozen_steps: int = 0,
+        compile: bool | Sequence[str] = False,
         channels_last: bool = True,
         ema_decay: float | None = None,
         select_on: str = "t_rel",
@@ -126,6 +132,7 @@ class FusionVOSystem(pl.LightningModule):
             raise ValueError(f"fusion.depth_source must be one of {DEPTH_SOURCES}, got {depth_source!r}")
         if not isinstance(depth_frozen_steps, int) or depth_frozen_steps < 0:
             raise ValueError(f"model.depth_frozen_steps must be an integer >= 0, got {depth_frozen_steps!r}")
+        compile_targets = _compile_targets(compile)
         if depth_init is not None:
             load_depth_init(depth_net, depth_init)
         self.save_hyperparameters(ignore=["depth_net", "pose_net", "loss", "optimizer", "scheduler", "run_dir"])
@@ -155,6 +162,12 @@ class FusionVOSystem(pl.LightningModule):
         self.test_exchange: dict[str, Any] | None = None  # channel exchange of the tested weights
         self.ema: WeightEMA | None = None  # built at the first optimiser step (on the final device)
         self._ema_to_load: dict[str, Any] | None = None  # from a resumed checkpoint
+        # torch.compile wrappers of the training calls (not submodules: no second copy in state_dict)
+        self._compiled: dict[str, Callable[..., Any]] = {
+            name: torch.compile(getattr(self, name), dynamic=False) for name in compile_targets
+        }
+        self._first_step_start: float | None = None
+        self.compile_seconds: float | None = None  # the first training step's wall time, compiling included
 
     # ------------------------------------------------------------------ nets
 
@@ -172,7 +185,7 @@ class FusionVOSystem(pl.LightningModule):
             per scale ``(B, F, 1, H/2^s, W/2^s)``.
         """
         b, f = frames.shape[:2]
-        output = self.depth_net(frames.flatten(0, 1))
+        output = self._train_call("depth_net")(frames.flatten(0, 1))
         return [disp.unflatten(0, (b, f)) for disp in output.disp]
 
     def predict_poses(
@@ -200,7 +213,7 @@ class FusionVOSystem(pl.LightningModule):
             raise ValueError(f"source_is_previous needs one flag per source ({num_sources}), got {len(previous)}")
         batch = rgb_target.shape[0]
         flags = torch.tensor(previous, device=rgb_target.device).repeat_interleave(batch)
-        vec = self.pose_net(
+        vec = self._train_call("pose_net")(
             rgb_target.repeat(num_sources, 1, 1, 1),
             torch.cat(list(rgb_sources)),
             disp_target.repeat(num_sources, 1, 1, 1),
@@ -257,7 +270,7 @@ class FusionVOSystem(pl.LightningModule):
             disps = [d.detach() for d in disps]
         poses = self.snippet_poses(batch, disps[0])
         pyramid = batch.get("pyramid")
-        out: LossOutput = self.loss(
+        out: LossOutput = self._train_call("loss")(
             target=frames[:, 1],
             sources=[frames[:, 0], frames[:, 2]],
             target_disps=[d[:, 1] for d in disps],
@@ -309,6 +322,20 @@ class FusionVOSystem(pl.LightningModule):
             self.ema = None
         if self.run_dir is not None and self.trainer.is_global_zero:
             self._write_gamma_histograms()  # the test stage redraws them for the weights it tests
+
+    def _train_call(self, name: str) -> Callable[..., Any]:
+        """The module ``name`` as the training step calls it: compiled if asked, plain in eval mode."""
+        return self._compiled.get(name, getattr(self, name)) if self.training else getattr(self, name)
+
+    def on_train_batch_start(self, batch: Any, batch_idx: int) -> None:
+        if self._compiled and self._first_step_start is None:
+            self._first_step_start = time.perf_counter()
+
+    def on_train_batch_end(self, outputs: Any, batch: Any, batch_idx: int) -> None:
+        if self._compiled and self._first_step_start is not None and self.compile_seconds is None:
+            self.compile_seconds = time.perf_counter() - self._first_step_start
+            log.info("torch.compile of %s: the first training step took %.1f s (compiling included)",
+                     ", ".join(self._compiled), self.compile_seconds)
 
     def _nets(self) -> list[tuple[str, nn.Module]]:
         return [("depth_net", self.depth_net), ("pose_net", self.pose_net)]
@@ -605,3 +632,14 @@ def _rebased(poses: np.ndarray) -> np.ndarray:
 def _stack_rows(images: Sequence[torch.Tensor]) -> np.ndarray:
     """Samples ``(C, H, W)`` in [0, 1] stacked vertically into one ``(k·H, W, 3)`` uint8 panel."""
     return np.concatenate([to_uint8_image(img) for img in images])
+
+
+def _compile_targets(compile: bool | Sequence[str]) -> tuple[str, ...]:
+    """``model.compile`` as the names of what to compile (see :class:`FusionVOSystem`)."""
+    if isinstance(compile, bool):
+        return COMPILE_TARGETS if compile else ()
+    names = tuple(str(name) for name in compile)
+    unknown = [name for name in names if name not in COMPILE_TARGETS]
+    if unknown:
+        raise ValueError(f"model.compile: {unknown[0]!r} is not one of {COMPILE_TARGETS} (or true/false)")
+    return names

@@ -17,8 +17,17 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import NoReturn, TypeVar
 
-#: ``conf/`` of the checkout (the entry points' Hydra config path).
-CONF_DIR = Path(__file__).resolve().parents[3] / "conf"
+
+def _conf_dir() -> Path:
+    """``conf/`` of the checkout (a source tree or an editable install), else the copy that a built
+    package carries as ``fusionvo/conf`` (setup.py)."""
+    package = Path(__file__).resolve().parents[1]
+    checkout = package.parents[1] / "conf"
+    return checkout if (checkout / "train.yaml").is_file() else package / "conf"
+
+
+#: The entry points' Hydra config path.
+CONF_DIR = _conf_dir()
 USER_ERROR_EXIT = 2
 USER_ERRORS: tuple[type[BaseException], ...] = (ValueError, FileNotFoundError)
 
