@@ -61,6 +61,7 @@ def depth_start_fingerprint(cfg: DictConfig) -> str:
                for key in FINGERPRINT_SECTIONS}
     content["data"].pop("root", None)  # the data's identity below, not where it lies
     content["data"].pop("num_workers", None)
+    content["model"].pop("compile", None)  # how fast the step runs, not what it learns
     content["data_identity"] = _data_identity(cfg)
     payload = json.dumps(content, sort_keys=True, default=str)
     return hashlib.sha256(payload.encode()).hexdigest()[:20]
