@@ -9,6 +9,7 @@ above it. Lateral coordinate d is positive to the right of the centre line.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -18,6 +19,7 @@ GRID_CELL = 1.0  # metres per cell of the nearest-arc-length lookup grid
 GRID_REACH = 40.0  # metres either side of the centre line the lookup grid covers
 TILE_BITS = 5
 TILE = 1 << TILE_BITS  # cells per side of a lookup-grid tile
+DENSE_GRID_CELLS = 1 << 22  # up to this many cells (16 MB) the renderer reads a dense copy of the grid
 
 
 @dataclass
@@ -29,13 +31,14 @@ class Terrain:
     kz: np.ndarray  # (K,)
     phase: np.ndarray  # (K,)
 
+    @cached_property
     def _terms(self) -> list[tuple[float, float, float, float]]:
         # Python floats keep float32 inputs float32 (NumPy scalars would promote to float64).
         return [tuple(float(v) for v in term) for term in zip(self.amplitude, self.kx, self.kz, self.phase)]
 
     def height(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
         h = np.zeros(np.broadcast(x, z).shape, dtype=np.result_type(x, z))
-        for a, kx, kz, p in self._terms():
+        for a, kx, kz, p in self._terms:
             h += a * np.sin(kx * x + kz * z + p)
         return h
 
@@ -44,7 +47,7 @@ class Terrain:
         shape = np.broadcast(x, z).shape
         dtype = np.result_type(x, z)
         h, hx, hz = (np.zeros(shape, dtype=dtype) for _ in range(3))
-        for a, kx, kz, p in self._terms():
+        for a, kx, kz, p in self._terms:
             arg = kx * x + kz * z + p
             h += a * np.sin(arg)
             c = a * np.cos(arg)
@@ -90,8 +93,9 @@ class Road:
     tiles: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        # float32 copies for the per-pixel queries of the renderer.
-        self._tables32 = tuple(a.astype(F32) for a in (self.x, self.z, self.heading, self.curvature))
+        # float32 copies for the per-pixel queries of the renderer, one row per table (x, z, heading,
+        # curvature) so that one gather serves all four.
+        self._table32 = np.stack([a.astype(F32) for a in (self.x, self.z, self.heading, self.curvature)])
 
     @property
     def length(self) -> float:
@@ -113,6 +117,17 @@ class Road:
         g = 1 - f
         return [np.take(t, i) * g + np.take(t, i1) * f for t in tables]
 
+    def _lookup32(self, s: np.ndarray, rows: int) -> np.ndarray:
+        """``_lookup_many`` of the first ``rows`` float32 tables at float32 ``s`` (n,): (rows, n), same bits.
+
+        The fraction is formed in float32: ``pos - i`` is exact in either precision.
+        """
+        pos = np.clip((s - self.s0) * (1.0 / TABLE_STEP), 0.0, self._table32.shape[1] - 1.001)
+        i = pos.astype(np.intp)  # native index type: np.take converts nothing; in range by the clip
+        f = pos - i.astype(F32)
+        table = self._table32[:rows]
+        return np.take(table, i, axis=1, mode="clip") * (1 - f) + np.take(table, i + 1, axis=1, mode="clip") * f
+
     def frame_at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Centre point (x, z), heading and curvature at arc length s (any shape)."""
         cx, cz, psi, kappa = self._lookup_many((self.x, self.z, self.heading, self.curvature), s)
@@ -132,26 +147,46 @@ class Road:
         s = self._grid_lookup(x, z)
         near = np.isfinite(s)
         s = np.where(near, s, F32(self.s0))
-        tx, tz, th, tk = self._tables32
         for _ in range(2):
-            cx, cz, psi, kappa = self._lookup_many((tx, tz, th, tk), s)
+            cx, cz, psi, kappa = self._lookup32(s, 4)
             sin, cos = np.sin(psi), np.cos(psi)
             dx, dz = x - cx, z - cz
             along = dx * sin + dz * cos
             d = dx * cos - dz * sin
             s = s + along / np.maximum(1 - kappa * d, F32(0.2))
         s = np.clip(s, F32(self.s0), F32(self.s_end))
-        cx, cz, psi = self._lookup_many((tx, tz, th), s)
+        cx, cz, psi = self._lookup32(s, 3)
         d = (x - cx) * np.cos(psi) - (z - cz) * np.sin(psi)
-        return s.astype(F32), d.astype(F32), near
+        return s.astype(F32, copy=False), d.astype(F32, copy=False), near
+
+    @cached_property
+    def _dense_grid(self) -> np.ndarray | None:
+        """The tiled grid as one (NX + 2, NZ + 2) float32 array with a NaN border (cell (gx, gz) at
+        [gx + 1, gz + 1]), built on first use; None where that would be large (very long roads)."""
+        ntx, ntz = self.tile_of.shape
+        if ntx * ntz * TILE * TILE > DENSE_GRID_CELLS:
+            return None
+        cells = np.where((self.tile_of >= 0)[:, :, None, None], self.tiles[np.maximum(self.tile_of, 0)],
+                         np.float32(np.nan))  # (ntx, ntz, TILE, TILE)
+        dense = np.full((ntx * TILE + 2, ntz * TILE + 2), np.nan, dtype=np.float32)
+        dense[1:-1, 1:-1] = cells.transpose(0, 2, 1, 3).reshape(ntx * TILE, ntz * TILE)
+        return dense
 
     def _grid_lookup(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
         """Start arc length for (x, z) from the tiled grid; NaN far from the road."""
         assert self.tile_of is not None and self.tiles is not None, "build_lookup_grid() first"
         ntx, ntz = self.tile_of.shape
         # Clipping to the grid's margin cells (which are NaN: far from the road) keeps indices valid.
-        gx = np.clip(np.floor((x - self.grid_origin[0]) * (1.0 / GRID_CELL)), -1, ntx * TILE).astype(np.int32)
-        gz = np.clip(np.floor((z - self.grid_origin[1]) * (1.0 / GRID_CELL)), -1, ntz * TILE).astype(np.int32)
+        gx = np.clip(np.floor((x - self.grid_origin[0]) * (1.0 / GRID_CELL)), -1, ntx * TILE)
+        gz = np.clip(np.floor((z - self.grid_origin[1]) * (1.0 / GRID_CELL)), -1, ntz * TILE)
+        dense = self._dense_grid
+        if dense is not None:
+            # The same cells read from the dense copy: the margin cells are its NaN border. The integer
+            # clip only catches NaN coordinates (whose cast is out of range); they read the border too.
+            ix = np.clip((gx + 1).astype(np.intp), 0, ntx * TILE + 1)
+            iz = np.clip((gz + 1).astype(np.intp), 0, ntz * TILE + 1)
+            return np.take(dense.reshape(-1), ix * (ntz * TILE + 2) + iz, mode="clip")
+        gx, gz = gx.astype(np.int32), gz.astype(np.int32)
         inside = (gx >= 0) & (gz >= 0) & (gx < ntx * TILE) & (gz < ntz * TILE)
         np.clip(gx, 0, ntx * TILE - 1, out=gx)
         np.clip(gz, 0, ntz * TILE - 1, out=gz)
@@ -193,6 +228,7 @@ class Road:
         tiles[tile_index, bx % TILE, bz % TILE] = best_s
         self.grid_origin = (float(ox), float(oz))
         self.tile_of, self.tiles = tile_of, tiles
+        self.__dict__.pop("_dense_grid", None)  # rebuilt from these on next use
 
     def surface_height(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
         """Road-surface height (metres up) under (x, z)."""

@@ -14,6 +14,7 @@ import numpy as np
 from .conditions import Conditions, plan_conditions
 from .config import SyntheticConfig, intrinsics, is_hard_sequence
 from .render import SceneRenderer
+from .samples import sample_blocks
 from .scene import Scene, build_scene
 from .sensor import depth_from_samples, expose
 from .shading import Shader
@@ -77,10 +78,11 @@ class SequenceRenderer:
         """Frame ``frame`` -> (RGB uint8 (H, W, 3), z-depth float32 (H, W) metres, 0 = sky/invalid)."""
         cfg, cond = self.cfg, self.plan.conditions
         rays, hits = self.renderer.cast(self.plan.trajectory.poses[frame])
-        radiance = self.shader.shade_pixels(rays, hits, cfg.supersample)
+        blocks = sample_blocks(hits, cfg.supersample) if cfg.supersample > 1 else None
+        radiance = self.shader.shade_pixels(rays, hits, cfg.supersample, blocks)
         noise_rng = np.random.default_rng([cfg.seed, self.plan.index, frame, 7])
         image = expose(radiance, float(cond.gain[frame]), float(cond.darkness[frame]), noise_rng)
-        depth = depth_from_samples(hits.t, hits.surface_id(), cfg.supersample)
+        depth = depth_from_samples(hits.t, blocks)
         return image, depth
 
 

@@ -11,6 +11,7 @@ import numpy as np
 from . import textures as tx
 from .noise import F32
 from .render import BOX, CYLINDER, KERB, ROAD_SURFACE, SIDEWALK, SKY, SPHERE, HitBuffer, Rays
+from .samples import SampleBlocks, plane_sum, planes, sample_blocks
 from .scene import BUILDING, CAR_BODY, CAR_CABIN, CROWN, POLE, SIGN, TRUNK, Scene
 
 HAZE_DISTANCE = 700.0  # metres: the e-folding distance of aerial perspective
@@ -39,65 +40,59 @@ class Shader:
             "base_y": b.base_y.astype(F32), "wall_top": (b.base_y - (b.center[:, 1] - b.half[:, 1])).astype(F32),
             "colour": b.colour.astype(F32), "colour2": b.colour2.astype(F32),
             "front_code": np.where(b.road_side > 0, 0, 1).astype(np.int8),
+            "floor_height": b.floor_height.astype(F32), "window_spacing": b.window_spacing.astype(F32),
+            "window_size": b.window_size.astype(F32), "brick_size": b.brick_size.astype(F32),
         }
 
-    def shade_pixels(self, rays: Rays, hits: HitBuffer, factor: int) -> np.ndarray:
+    def shade_pixels(self, rays: Rays, hits: HitBuffer, factor: int,
+                     blocks: SampleBlocks | None = None) -> np.ndarray:
         """Linear radiance per pixel (H, W, 3) from the sub-sample hits (H*factor, W*factor).
 
         A pixel whose ``factor x factor`` sub-samples all hit the same face of the same object at nearly
         the same depth is shaded once, at its centre ray (directions are affine in the image, so the mean
         sub-sample direction is the centre's; the harmonic mean depth is the centre's depth on a plane) --
         the textures are band-limited, so that single sample is already anti-aliased. Only pixels on
-        geometric edges shade every sub-sample and average them.
+        geometric edges shade every sub-sample and average them. ``blocks``: the frame's
+        ``sample_blocks(hits, factor)`` when the caller has them already.
         """
         hs, ws = hits.t.shape
         h, w, k = hs // factor, ws // factor, factor * factor
-
-        def blocks(a: np.ndarray) -> np.ndarray:
-            return a.reshape(h, factor, w, factor).transpose(0, 2, 1, 3).reshape(h * w, k)
-
-        t, surface, index, face = (blocks(a) for a in (hits.t, hits.surface, hits.index, hits.face))
-        dx, dy, dz = (blocks(a) for a in (rays.dx, rays.dy, rays.dz))
         if factor == 1:
-            out = self.shade_samples(rays.origin, dx[:, 0], dy[:, 0], dz[:, 0], t[:, 0], surface[:, 0],
-                                     index[:, 0], face[:, 0])
+            out = self.shade_samples(rays.origin, rays.dx.ravel(), rays.dy.ravel(), rays.dz.ravel(),
+                                     hits.t.ravel(), hits.surface.ravel(), hits.index.ravel(), hits.face.ravel())
             return out.reshape(h, w, 3)
-        same = (surface == surface[:, :1]).all(1) & (index == index[:, :1]).all(1) & (face == face[:, :1]).all(1)
-        finite = np.isfinite(t[:, 0])
-        safe_t = np.where(np.isfinite(t), t, F32(1.0))
-        spread = safe_t.max(1) / safe_t.min(1)
+        b = sample_blocks(hits, factor) if blocks is None else blocks
         # On the ground (planar within a pixel) the harmonic mean is exact however fast depth changes;
         # on curved objects a large spread means the centre point would leave the surface.
-        ground = (surface[:, 0] == ROAD_SURFACE) | (surface[:, 0] == SIDEWALK)
-        uniform = same & (~finite | ground | (spread < 1.02))
+        first_surface = hits.surface[::factor, ::factor]
+        ground = (first_surface == ROAD_SURFACE) | (first_surface == SIDEWALK)
+        uniform = (b.same & (~b.finite_first | ground | (b.spread < 1.02))).ravel()
         one = np.flatnonzero(uniform)
         many = np.flatnonzero(~uniform)
-        inv_mean = np.zeros(one.size, dtype=F32)
-        for j in range(k):
-            inv_mean += F32(1.0) / safe_t[one, j]
-        t_centre = np.where(finite[one], F32(k) / inv_mean, F32(np.inf))
+        first = b.gather_index(one, [0])[:, 0]  # sub-sample 0 of each uniform pixel
+        edge = b.gather_index(many).ravel()  # every sub-sample of each edge pixel, pixel-major
+        t_centre = np.where(b.finite_first.ravel()[one], F32(k) / b.inv_sum.ravel()[one], F32(np.inf))
 
         def centre(a: np.ndarray) -> np.ndarray:
-            total = np.zeros(one.size, dtype=F32)
-            for j in range(k):
-                total += a[one, j]
-            return total * F32(1.0 / k)
+            return plane_sum(planes(a, factor)).ravel()[one] * F32(1.0 / k)
 
-        cat = np.concatenate
+        def both(a: np.ndarray, one_values: np.ndarray | None = None) -> np.ndarray:
+            flat = a.ravel()
+            return np.concatenate([flat[first] if one_values is None else one_values, flat[edge]])
+
         out_samples = self.shade_samples(
-            rays.origin,
-            cat([centre(dx), dx[many].ravel()]), cat([centre(dy), dy[many].ravel()]),
-            cat([centre(dz), dz[many].ravel()]), cat([t_centre, t[many].ravel()]),
-            cat([surface[one, 0], surface[many].ravel()]), cat([index[one, 0], index[many].ravel()]),
-            cat([face[one, 0], face[many].ravel()]),
-            footprint_scale=cat([np.full(one.size, SINGLE_SAMPLE_BLUR, dtype=F32), np.ones(many.size * k, dtype=F32)]),
+            rays.origin, both(rays.dx, centre(rays.dx)), both(rays.dy, centre(rays.dy)),
+            both(rays.dz, centre(rays.dz)), both(hits.t, t_centre), both(hits.surface), both(hits.index),
+            both(hits.face),
+            footprint_scale=np.concatenate([np.full(one.size, SINGLE_SAMPLE_BLUR, dtype=F32),
+                                            np.ones(many.size * k, dtype=F32)]),
         )
         out = np.zeros((h * w, 3), dtype=F32)
         out[one] = out_samples[: one.size]
-        edge = out_samples[one.size :].reshape(many.size, k, 3)
+        edge_rgb = out_samples[one.size :].reshape(many.size, k, 3)
         total = np.zeros((many.size, 3), dtype=F32)
         for j in range(k):
-            total += edge[:, j]
+            total += edge_rgb[:, j]
         out[many] = total * F32(1.0 / k)
         return out.reshape(h, w, 3)
 
@@ -132,7 +127,7 @@ class Shader:
         }
         # The group shaders use the distance only for texture footprints.
         fp_dist = dist * (footprint_scale if np.isscalar(footprint_scale) else footprint_scale[lit])
-        geo = (px, py, pz, fp_dist.astype(F32), ray_len, dxl, dyl, dzl)
+        geo = (px, py, pz, fp_dist.astype(F32, copy=False), ray_len, dxl, dyl, dzl)
         for name, mask in groups.items():
             sel = np.flatnonzero(mask)
             if sel.size == 0:
@@ -154,7 +149,7 @@ class Shader:
         cos = np.abs(normal[:, 0] * dx + normal[:, 1] * dy + normal[:, 2] * dz) / ray_len
         cos = np.maximum(cos, F32(0.02))
         base = dist / fx
-        return (base / np.sqrt(cos)).astype(F32), (base / cos).astype(F32)
+        return (base / np.sqrt(cos)).astype(F32, copy=False), (base / cos).astype(F32, copy=False)
 
     def _ground(self, sel, geo, surface, index, face):
         px, py, pz, dist, ray_len, dx, dy, dz = geo
@@ -168,7 +163,7 @@ class Shader:
             _, _, psi, _ = road.frame_at(s[is_kerb])
             side = np.sign(d[is_kerb])
             normal[is_kerb] = np.stack([-side * np.cos(psi), np.zeros_like(psi), side * np.sin(psi)], -1)
-        normal = normal.astype(F32)
+        normal = normal.astype(F32, copy=False)
         fp, fp_along = self._footprints(normal, dist, ray_len, dx, dy, dz, self.fx)
         albedo = np.zeros((sel.size, 3), dtype=F32)
         seed = self.scene.ground_seed
@@ -194,6 +189,7 @@ class Shader:
 
     def _box(self, sel, geo, surface, index, face):
         px, py, pz, dist, ray_len, dx, dy, dz = geo
+        index = index.astype(np.intp)  # the native index type: no conversion in every gather
         b, b32 = self.scene.boxes, self.box32
         take = lambda name: np.take(b32[name], index, axis=0)  # noqa: E731
         c, s = take("cos"), take("sin")
@@ -217,12 +213,9 @@ class Shader:
         m = np.flatnonzero(kind == BUILDING)
         if m.size:
             im = index[m]
-            params = {
-                "colour": b32["colour"][im], "colour2": b32["colour2"][im], "seed": b.seed[im],
-                "style": b.style[im], "floor_height": b.floor_height[im].astype(F32),
-                "window_spacing": b.window_spacing[im].astype(F32), "window_size": b.window_size[im].astype(F32),
-                "brick_size": b.brick_size[im].astype(F32),
-            }
+            params = {name: b32[name][im] for name in ("colour", "colour2", "floor_height", "window_spacing",
+                                                       "window_size", "brick_size")}
+            params.update(seed=b.seed[im], style=b.style[im])
             front = face[m] == b32["front_code"][im]
             wall = tx.facade(u[m], v[m], fp[m], face_width[m], b32["wall_top"][im], params, front)
             top = np.flatnonzero(on_y[m])

@@ -13,16 +13,17 @@ from .noise import F32, box_coverage, cell_random, detail_weight, fbm, periodic_
 from .scene import BRICK, PANELS, PLASTER, STRIPES
 
 WHITE_PAINT = np.array([0.85, 0.85, 0.82], dtype=F32)
+# ``astype(F32, copy=False)`` below: the results are fresh arrays, so one already float32 needs no copy.
 
 
 def mix(a: np.ndarray, b: np.ndarray, w: np.ndarray) -> np.ndarray:
     """a (n,3) or (3,), b likewise, weight w (n,) -> a + (b - a) w."""
-    return (a + (b - a) * w[:, None]).astype(F32)
+    return (a + (b - a) * w[:, None]).astype(F32, copy=False)
 
 
 def _tint(colour: np.ndarray, shade: np.ndarray) -> np.ndarray:
     """Colour (3,) or (n, 3) times per-point brightness (n,)."""
-    return (np.asarray(colour, dtype=F32) * shade[:, None]).astype(F32)
+    return (np.asarray(colour, dtype=F32) * shade[:, None]).astype(F32, copy=False)
 
 
 def asphalt(x: np.ndarray, z: np.ndarray, fp: np.ndarray, seed: int, base: float) -> np.ndarray:
@@ -30,7 +31,7 @@ def asphalt(x: np.ndarray, z: np.ndarray, fp: np.ndarray, seed: int, base: float
     grain = fbm(x, z, fp, seed, 0.64, 6, gain=1.0)
     patches = fbm(x, z, fp, seed + 7, 9.0, 3, gain=0.5)
     shade = base * (1.0 + 1.6 * grain + 0.5 * patches)
-    return _tint(np.array([1.0, 1.0, 1.03]), np.maximum(shade, 0.02).astype(F32))
+    return _tint(np.array([1.0, 1.0, 1.03]), np.maximum(shade, 0.02).astype(F32, copy=False))
 
 
 def road_markings(s: np.ndarray, d: np.ndarray, fp: np.ndarray, fp_along: np.ndarray, lane_width: float,
@@ -44,7 +45,7 @@ def road_markings(s: np.ndarray, d: np.ndarray, fp: np.ndarray, fp_along: np.nda
         # Transverse bars every 1.2 m across the lanes: motion along the road becomes ambiguous.
         bars = periodic_band(s, 1.2, 0.45, fp_along) * box_coverage(np.abs(d), 0.3, lane_width - 0.3, fp)
         paint = np.where(repetitive, np.maximum(paint, bars), paint)
-    return paint.astype(F32)
+    return paint.astype(F32, copy=False)
 
 
 def sidewalk(s: np.ndarray, d: np.ndarray, x: np.ndarray, z: np.ndarray, fp: np.ndarray, seed: int,
@@ -55,7 +56,7 @@ def sidewalk(s: np.ndarray, d: np.ndarray, x: np.ndarray, z: np.ndarray, fp: np.
     slab_var = np.where(repetitive, F32(0.0), slab_var)
     grain = fbm(x, z, fp, seed + 3, 0.5, 4, gain=0.7)
     shade = base * (1.0 + 0.35 * slab_var + 0.25 * grain) * (1.0 - 0.45 * joints)
-    return _tint(np.array([1.0, 0.97, 0.92]), shade.astype(F32))
+    return _tint(np.array([1.0, 0.97, 0.92]), shade.astype(F32, copy=False))
 
 
 def kerb(s: np.ndarray, y: np.ndarray, fp: np.ndarray, seed: int) -> np.ndarray:
@@ -63,7 +64,7 @@ def kerb(s: np.ndarray, y: np.ndarray, fp: np.ndarray, seed: int) -> np.ndarray:
     joints = periodic_band(s, 1.0, 0.02, fp)
     grain = fbm(s, y, fp, seed + 11, 0.4, 3, gain=0.7)
     shade = 0.55 * (1.0 + 0.2 * grain) * (1.0 - 0.4 * joints)
-    return _tint(np.ones(3), shade.astype(F32))
+    return _tint(np.ones(3), shade.astype(F32, copy=False))
 
 
 def verge(x: np.ndarray, z: np.ndarray, fp: np.ndarray, seed: int) -> np.ndarray:
@@ -72,12 +73,12 @@ def verge(x: np.ndarray, z: np.ndarray, fp: np.ndarray, seed: int) -> np.ndarray
     grain = fbm(x, z, fp, seed + 23, 1.0, 5, gain=0.8)
     grass = np.array([0.16, 0.26, 0.08], dtype=F32)
     gravel = np.array([0.40, 0.36, 0.30], dtype=F32)
-    return (mix(grass, gravel, gravel_share) * (1.0 + 0.8 * grain)[:, None]).astype(F32)
+    return (mix(grass, gravel, gravel_share) * (1.0 + 0.8 * grain)[:, None]).astype(F32, copy=False)
 
 
 def _brick_shade(u, v, fp, seed, p):
     """Courses with half-brick bond, mortar joints, per-brick tint."""
-    bl, bh = p["brick_size"][:, 0].astype(F32), p["brick_size"][:, 1].astype(F32)
+    bl, bh = p["brick_size"][:, 0].astype(F32, copy=False), p["brick_size"][:, 1].astype(F32, copy=False)
     row = np.floor(v / bh)
     shift = np.mod(row, 2) * F32(0.5) * bl
     mortar = np.maximum(periodic_band(v / bh, 1.0, 0.15, fp / bh), periodic_band((u + shift) / bl, 1.0, 0.05, fp / bl))
@@ -87,7 +88,7 @@ def _brick_shade(u, v, fp, seed, p):
 
 def _plaster_shade(u, v, fp, seed, p):
     """Rendered wall: blotchy noise and a cornice line at every floor."""
-    fh = p["floor_height"].astype(F32)
+    fh = p["floor_height"].astype(F32, copy=False)
     cornice = periodic_band(v / fh, 1.0, 0.06, fp / fh)
     return 1.0 + 0.6 * fbm(u, v, fp, seed + 13, 1.5, 6, gain=0.9) + 0.2 * cornice
 
@@ -105,6 +106,16 @@ def _stripe_shade(u, v, fp, seed, p):
     return 1.0 - 0.35 * periodic_band(u, 0.6, 0.3, fp) + 0.05 * fbm(u, v, fp, seed + 23, 1.0, 3)
 
 
+class _Rows:
+    """``{k: a[rows] for k, a in p.items()}`` that gathers only the entries read."""
+
+    def __init__(self, p: dict[str, np.ndarray], rows: np.ndarray) -> None:
+        self.p, self.rows = p, rows
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        return self.p[key][self.rows]
+
+
 def facade(u: np.ndarray, v: np.ndarray, fp: np.ndarray, width: np.ndarray, height: np.ndarray,
            p: dict[str, np.ndarray], front: np.ndarray) -> np.ndarray:
     """Building wall with windows (and a door on the road-facing side).
@@ -116,7 +127,7 @@ def facade(u: np.ndarray, v: np.ndarray, fp: np.ndarray, width: np.ndarray, heig
             floor_height, window_spacing, window_size, brick_size.
         front: (n,) bool, the face looks onto the road.
     """
-    colour = p["colour"].astype(F32)
+    colour = p["colour"].astype(F32, copy=False)
     style = p["style"]
     seed = p["seed"]
     shade = np.ones(u.shape[0], dtype=F32)
@@ -124,14 +135,14 @@ def facade(u: np.ndarray, v: np.ndarray, fp: np.ndarray, width: np.ndarray, heig
                      (STRIPES, _stripe_shade)):
         m = np.flatnonzero(style == kind)
         if m.size:
-            shade[m] = fn(u[m], v[m], fp[m], seed[m], {k: a[m] for k, a in p.items()})
+            shade[m] = fn(u[m], v[m], fp[m], seed[m], _Rows(p, m))
     # Weathering at metre scales on every wall: mid-frequency texture that survives distance.
     shade = shade * (1.0 + 0.8 * fbm(u, v, fp, seed + 29, 5.0, 8, gain=1.0))
-    wall = _tint(colour, shade.astype(F32))
+    wall = _tint(colour, shade.astype(F32, copy=False))
     # Windows on a grid centred on the face, none in the top 0.4 m.
-    fh = p["floor_height"].astype(F32)
-    sp = p["window_spacing"].astype(F32)
-    ww, wh = p["window_size"][:, 0].astype(F32), p["window_size"][:, 1].astype(F32)
+    fh = p["floor_height"].astype(F32, copy=False)
+    sp = p["window_spacing"].astype(F32, copy=False)
+    ww, wh = p["window_size"][:, 0].astype(F32, copy=False), p["window_size"][:, 1].astype(F32, copy=False)
     cells = np.floor((width - 0.6) / sp)
     u0 = 0.5 * (width - cells * sp)
     cu = (u - u0) / sp
@@ -158,17 +169,23 @@ def facade(u: np.ndarray, v: np.ndarray, fp: np.ndarray, width: np.ndarray, heig
         lv, -1.0, 2.32, fp) - door, 0, 1), frame)
     window_id_var = (cell_random(cell_u, floor, seed + 31) - 0.5) * detail_weight(fp, sp)
     sky_reflection = np.clip((lv - sill) / np.maximum(win_h, 0.1), 0, 1)
-    glass_rgb = _tint(np.array([0.06, 0.08, 0.11]), (1.0 + 1.2 * window_id_var + 1.0 * sky_reflection).astype(F32))
-    out = mix(wall, p["colour2"].astype(F32), frame.astype(F32))
-    out = mix(out, glass_rgb, glass.astype(F32))
-    door_rgb = _tint(np.array([0.25, 0.14, 0.07]), (1.0 + 0.15 * fbm(u, v, fp, seed + 37, 0.5, 3)).astype(F32))
-    return mix(out, door_rgb, door.astype(F32))
+    glass_rgb = _tint(np.array([0.06, 0.08, 0.11]),
+                      (1.0 + 1.2 * window_id_var + 1.0 * sky_reflection).astype(F32, copy=False))
+    out = mix(wall, p["colour2"].astype(F32, copy=False), frame.astype(F32, copy=False))
+    out = mix(out, glass_rgb, glass.astype(F32, copy=False))
+    # Mixing in the door where its coverage is 0 would add exact zeros: only the door points need it.
+    d = np.flatnonzero(door)
+    if d.size:
+        grain = fbm(u[d], v[d], fp[d], seed[d] + 37, 0.5, 3)
+        door_rgb = _tint(np.array([0.25, 0.14, 0.07]), (1.0 + 0.15 * grain).astype(F32, copy=False))
+        out[d] = mix(out[d], door_rgb, door[d].astype(F32, copy=False))
+    return out
 
 
 def roof(x: np.ndarray, z: np.ndarray, fp: np.ndarray) -> np.ndarray:
     """Dark roofing with noise (seen from hills only)."""
     shade = 0.2 * (1.0 + 0.3 * fbm(x, z, fp, 41, 2.0, 4))
-    return _tint(np.ones(3), shade.astype(F32))
+    return _tint(np.ones(3), shade.astype(F32, copy=False))
 
 
 def car_body(u: np.ndarray, v: np.ndarray, fp: np.ndarray, length: np.ndarray, colour: np.ndarray,
@@ -179,7 +196,7 @@ def car_body(u: np.ndarray, v: np.ndarray, fp: np.ndarray, length: np.ndarray, c
         u: metres along the face; v: metres above the ground; length: face width (n,);
         face: box face code (0/1 sides, 2/3 bottom/top, 4 rear, 5 front).
     """
-    paint = _tint(colour, (1.0 + 0.12 * fbm(u, v, fp, seed + 43, 1.0, 5, gain=0.8)).astype(F32))
+    paint = _tint(colour, (1.0 + 0.12 * fbm(u, v, fp, seed + 43, 1.0, 5, gain=0.8)).astype(F32, copy=False))
     out = mix(paint, np.array([0.03, 0.03, 0.035], dtype=F32), box_coverage(v, -1.0, 0.16, fp))
     out = mix(out, np.array([0.6, 0.6, 0.6], dtype=F32), box_coverage(v, 0.62, 0.66, fp))
     side = face < 2
@@ -210,9 +227,9 @@ def car_cabin(u: np.ndarray, v: np.ndarray, length: np.ndarray, fp: np.ndarray, 
     pillars = np.maximum(pillars, box_coverage(u, 0.5 * length - 0.06, 0.5 * length + 0.06, fp))
     pillars = np.maximum(pillars, box_coverage(v, 1.36, 2.0, fp))  # the roof edge
     pillars = np.where(top, F32(1.0), pillars)
-    reflection = np.clip((v - 0.9) / 0.5, 0, 1).astype(F32)
-    glass_rgb = _tint(glass, (1.0 + 1.5 * reflection).astype(F32))
-    return mix(glass_rgb, colour.astype(F32), pillars.astype(F32))
+    reflection = np.clip((v - 0.9) / 0.5, 0, 1).astype(F32, copy=False)
+    glass_rgb = _tint(glass, (1.0 + 1.5 * reflection).astype(F32, copy=False))
+    return mix(glass_rgb, colour.astype(F32, copy=False), pillars.astype(F32, copy=False))
 
 
 def triplanar(x: np.ndarray, y: np.ndarray, z: np.ndarray, normal: np.ndarray, fp: np.ndarray, seed: int,
@@ -224,21 +241,21 @@ def triplanar(x: np.ndarray, y: np.ndarray, z: np.ndarray, normal: np.ndarray, f
         w[:, 0] * fbm(z, y, fp, seed, base, octaves, gain)
         + w[:, 1] * fbm(x, z, fp, seed + 1, base, octaves, gain)
         + w[:, 2] * fbm(x, y, fp, seed + 2, base, octaves, gain)
-    ).astype(F32)
+    ).astype(F32, copy=False)
 
 
 def foliage(x: np.ndarray, y: np.ndarray, z: np.ndarray, normal: np.ndarray, fp: np.ndarray,
             colour: np.ndarray) -> np.ndarray:
     """Leaf clumps: high-contrast noise from 1.2 m down to a few centimetres."""
     n = triplanar(x, y, z, normal, fp, 47, 1.2, 6, 0.85)
-    return _tint(colour, np.clip(1.0 + 4.5 * n, 0.2, 2.6).astype(F32))
+    return _tint(colour, np.clip(1.0 + 4.5 * n, 0.2, 2.6).astype(F32, copy=False))
 
 
 def bark(x: np.ndarray, y: np.ndarray, z: np.ndarray, normal: np.ndarray, fp: np.ndarray,
          colour: np.ndarray) -> np.ndarray:
     """Vertical bark streaks (noise stretched along the trunk)."""
     streaks = triplanar(x * 4.0, y * 0.5, z * 4.0, normal, fp * 4.0, 53, 0.5, 3)
-    return _tint(colour, (1.0 + 0.5 * streaks).astype(F32))
+    return _tint(colour, (1.0 + 0.5 * streaks).astype(F32, copy=False))
 
 
 def pole(x: np.ndarray, y: np.ndarray, z: np.ndarray, normal: np.ndarray, fp: np.ndarray,
@@ -246,7 +263,7 @@ def pole(x: np.ndarray, y: np.ndarray, z: np.ndarray, normal: np.ndarray, fp: np
     """Painted metal with faint noise and a joint ring every metre."""
     n = triplanar(x, y, z, normal, fp, 59, 1.0, 2)
     rings = periodic_band(y, 1.0, 0.05, fp)
-    return _tint(colour, ((1.0 + 0.15 * n) * (1.0 - 0.3 * rings)).astype(F32))
+    return _tint(colour, ((1.0 + 0.15 * n) * (1.0 - 0.3 * rings)).astype(F32, copy=False))
 
 
 def sign_plate(a: np.ndarray, b: np.ndarray, half: np.ndarray, fp: np.ndarray, colour: np.ndarray,
@@ -255,8 +272,8 @@ def sign_plate(a: np.ndarray, b: np.ndarray, half: np.ndarray, fp: np.ndarray, c
     r = np.sqrt(a * a + b * b)
     ring = box_coverage(r, 0.72 * half, 0.9 * half, fp)
     bar = box_coverage(a, -0.5 * half, 0.5 * half, fp) * box_coverage(b, -0.12 * half, 0.12 * half, fp)
-    out = mix(colour.astype(F32), border.astype(F32), np.maximum(ring, bar))
-    return np.where(front[:, None], out, F32(0.45)).astype(F32)
+    out = mix(colour.astype(F32, copy=False), border.astype(F32, copy=False), np.maximum(ring, bar))
+    return np.where(front[:, None], out, F32(0.45)).astype(F32, copy=False)
 
 
 def sky(dx: np.ndarray, dy: np.ndarray, dz: np.ndarray, sun: np.ndarray, fx: float, seed: int) -> np.ndarray:
@@ -266,13 +283,13 @@ def sky(dx: np.ndarray, dy: np.ndarray, dz: np.ndarray, sun: np.ndarray, fx: flo
     elevation = np.clip(-uy, -0.2, 1.0)
     horizon = np.array([0.78, 0.82, 0.86], dtype=F32)
     zenith = np.array([0.30, 0.46, 0.78], dtype=F32)
-    base = mix(horizon, zenith, np.sqrt(np.clip(elevation, 0, 1)).astype(F32))
+    base = mix(horizon, zenith, np.sqrt(np.clip(elevation, 0, 1)).astype(F32, copy=False))
     lift = np.maximum(elevation, 0) + F32(0.08)
     qx, qz = ux / lift * F32(6.0), uz / lift * F32(6.0)
     fp = F32(6.0) / (F32(fx) * lift * lift)
     clouds = np.clip(0.5 + 1.4 * fbm(qx, qz, fp, seed, 8.0, 5, gain=0.55), 0, 1)
     clouds = clouds * clouds * (3 - 2 * clouds)
-    out = mix(base, np.array([0.95, 0.95, 0.96], dtype=F32), (0.85 * clouds).astype(F32))
+    out = mix(base, np.array([0.95, 0.95, 0.96], dtype=F32), (0.85 * clouds).astype(F32, copy=False))
     glow = np.clip(ux * sun[0] + uy * sun[1] + uz * sun[2], 0, 1) ** 8
-    return (out + F32(0.25) * glow.astype(F32)[:, None]).astype(F32)
+    return (out + F32(0.25) * glow.astype(F32, copy=False)[:, None]).astype(F32, copy=False)
 

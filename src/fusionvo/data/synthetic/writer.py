@@ -14,7 +14,6 @@ Layout under ``out``::
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import os
 import shutil
 import uuid
@@ -33,6 +32,7 @@ from .config import (
     validate_config,
 )
 from .sequence import MotionPlan, cached_sequence_renderer, plan_motion
+from .workers import run_tasks
 
 CHUNK_FRAMES = 16
 FINGERPRINT_FILE = "fingerprint.txt"
@@ -90,10 +90,6 @@ def _render_chunk(task: tuple[str, str, int, int, int]) -> int:
     return stop - start
 
 
-def _worker_init() -> None:
-    cv2.setNumThreads(1)
-
-
 def _write_into(cfg: SyntheticConfig, root: Path, progress: bool) -> None:
     """Render the whole dataset into the (empty) directory ``root``; fingerprint.txt last."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
@@ -123,12 +119,7 @@ def _write_into(cfg: SyntheticConfig, root: Path, progress: bool) -> None:
             for task in tasks:
                 bar.advance(job, _render_chunk(task))
         else:
-            # spawn, not fork: a forked worker inherits the parent's OpenMP/OpenCV thread pools (held
-            # locks included) and deadlocks when the parent already ran torch or cv2 (e.g. in a test
-            # session or after training started).
-            with mp.get_context("spawn").Pool(workers, initializer=_worker_init) as pool:
-                for done in pool.imap_unordered(_render_chunk, tasks):
-                    bar.advance(job, done)
+            run_tasks(tasks, workers, lambda done: bar.advance(job, done))
     (root / "splits.json").write_text(json.dumps(splits, indent=2) + "\n")
     (root / "generator_config.json").write_text(json.dumps(config_content(cfg), indent=2, sort_keys=True) + "\n")
     (root / FINGERPRINT_FILE).write_text(dataset_fingerprint(cfg) + "\n")
