@@ -261,7 +261,8 @@ def test_the_model_config_is_the_system_signature_with_the_same_defaults() -> No
     assert model._target_ == "fusionvo.system.FusionVOSystem"
     parameters = inspect.signature(FusionVOSystem.__init__).parameters
     keys = {k for k in model if not k.startswith("_")}
-    # every key is an argument, and every argument but the two that fusionvo.train adds is a key
+    # every key is an argument; the two others: the run dir (fusionvo.train adds it) and the checkpoint meta
+    # (built from the nets; an argument for converted releases)
     assert keys <= set(parameters), keys - set(parameters)
     assert set(parameters) - keys == {"self", "run_dir", "checkpoint_meta"}
     for key in keys:
@@ -269,3 +270,24 @@ def test_the_model_config_is_the_system_signature_with_the_same_defaults() -> No
         value = model[key] if not OmegaConf.is_interpolation(model, key) else None
         if default is not inspect.Parameter.empty and isinstance(value, (bool, int, float, str)):
             assert value == default, f"model.{key}: yaml {value!r}, signature {default!r}"
+
+
+def test_the_checkpoint_meta_comes_from_the_nets_own_arguments(tiny_dataset: Path, tmp_path: Path) -> None:
+    from fusionvo.builders import build_system
+    from fusionvo.checkpoint import load_model_checkpoint, save_model_checkpoint
+    cfg = compose_train([*tiny_train_overrides(tiny_dataset), "fusion=mlf", "fusion.pose_net.threshold=0.05"],
+                        run_dir=tmp_path)
+    system = build_system(cfg, run_dir=tmp_path)
+    meta = system.checkpoint_meta
+    # what the net was built with, its defaults included (not only the keys the yaml happens to list)
+    assert meta["pose_net"] == {"name": "mlf", **{k: v for k, v in system.pose_net.init_kwargs.items() if k != "pretrained"}}
+    assert meta["pose_net"]["threshold"] == 0.05 and meta["pose_net"]["output_scale"] == 0.01
+    assert meta["image_size"] == list(TINY_SIZE) and meta["depth_source"] == "predicted"
+    path = tmp_path / "nets.pt"
+    save_model_checkpoint(path, system.depth_net, system.pose_net, meta)
+    _, pose, _ = load_model_checkpoint(path)
+    assert pose.init_kwargs == system.pose_net.init_kwargs
+    # positional and keyword construction record the same arguments
+    from fusionvo.models import DepthNet
+
+    assert DepthNet(None).init_kwargs == DepthNet(pretrained=None).init_kwargs == {"pretrained": None}

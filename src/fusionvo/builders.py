@@ -1,6 +1,6 @@
 """The objects of a training run, built from a composed ``conf/train.yaml``.
 
-:func:`build_system` (the LightningModule, with the checkpoint meta that rebuilds its nets without Hydra),
+:func:`build_system` (the LightningModule, whose nets record the arguments that rebuild them without Hydra),
 :func:`build_trainer` (the Trainer with the configured callbacks and loggers), and the pieces of a run that
 need them: the checkpoint the test stage uses, the config handed to the loggers, the CPU allocator setting.
 """
@@ -8,7 +8,6 @@ need them: the checkpoint the test stage uses, the config handed to the loggers,
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -19,36 +18,16 @@ from fusionvo.utils.cli import root_cause
 log = logging.getLogger(__name__)
 
 
-def _kwargs_of(node: DictConfig, drop: Sequence[str] = ("_target_", "_partial_")) -> dict[str, Any]:
-    kwargs = OmegaConf.to_container(node, resolve=True)
-    assert isinstance(kwargs, dict)
-    return {k: v for k, v in kwargs.items() if k not in drop}
-
-
-def checkpoint_meta(cfg: DictConfig) -> dict[str, Any]:
-    """The ``checkpoint["fusionvo"]`` meta that rebuilds both nets without Hydra."""
-    from fusionvo.checkpoint import build_checkpoint_meta
-
-    return build_checkpoint_meta(
-        pose_name=cfg.fusion.name,
-        pose_kwargs=_kwargs_of(cfg.fusion.pose_net, drop=("_target_", "_partial_", "name")),
-        depth_kwargs=_kwargs_of(cfg.model.depth_net),
-        image_size=[int(cfg.data.height), int(cfg.data.width)],
-        min_depth=float(cfg.model.min_depth),
-        max_depth=float(cfg.model.max_depth),
-        depth_source=str(cfg.fusion.get("depth_source", "predicted")),
-    )
-
-
 def build_system(cfg: DictConfig, run_dir: str | Path | None = None):
     """The :class:`~fusionvo.system.FusionVOSystem` of a composed config: ``cfg.model`` instantiated by Hydra
-    (nets, loss, optimiser and scheduler nested), plus the run directory and the checkpoint meta."""
+    (nets, loss, optimiser and scheduler nested), plus the run directory (the checkpoint meta comes from
+    the nets themselves)."""
     from hydra.utils import instantiate
 
     # _convert_="all": plain lists and dicts, never OmegaConf containers, reach the module (its
     # hyper-parameters are saved in every checkpoint, which torch.load(weights_only=True) must read)
     try:
-        return instantiate(cfg.model, _convert_="all", run_dir=run_dir, checkpoint_meta=checkpoint_meta(cfg))
+        return instantiate(cfg.model, _convert_="all", run_dir=run_dir)
     except Exception as err:  # Hydra wraps the constructor's error: raise that one (one line for the user)
         raise root_cause(err) from None
 

@@ -23,7 +23,7 @@ import torch
 from torch import nn
 
 from fusionvo import plots
-from fusionvo.checkpoint import EMA_KEY, load_depth_init
+from fusionvo.checkpoint import EMA_KEY, build_checkpoint_meta, load_depth_init
 from fusionvo.ema import WeightEMA
 from fusionvo.geometry import depth_to_disp, disp_to_depth, pose_vec_to_mat
 from fusionvo.inference import consecutive_pairs, infer_pairs
@@ -80,7 +80,8 @@ class FusionVOSystem(pl.LightningModule):
             oneDNN's and the tensor cores' native one: the same numbers, a faster step.
         fusion: the pose net's registry name (``mlf`` also logs channel-exchange fractions).
         checkpoint_meta: ``fusionvo.checkpoint`` meta stored as ``checkpoint["fusionvo"]`` so the
-            nets can be rebuilt without Hydra (``fusionvo.checkpoint.load_model_checkpoint``).
+            nets can be rebuilt without Hydra (``fusionvo.checkpoint.load_model_checkpoint``); None:
+            built from the nets' own constructor arguments (``init_kwargs``).
         run_dir: where the test stage writes ``trajectories/`` and ``plots/`` (None: nowhere).
         min_depth, max_depth: disparity → depth range.
         alignment: trajectory alignment of the odometry metrics (``7dof`` monocular protocol).
@@ -144,7 +145,8 @@ class FusionVOSystem(pl.LightningModule):
         self.loss = loss
         self.optimizer_factory = optimizer
         self.scheduler_factory = scheduler
-        self.checkpoint_meta = checkpoint_meta
+        self.checkpoint_meta = checkpoint_meta if checkpoint_meta is not None else _nets_meta(
+            depth_net, pose_net, min_depth=min_depth, max_depth=max_depth, depth_source=depth_source)
         self.run_dir = Path(run_dir) if run_dir is not None else None
         self.force_nan_steps = {int(s) for s in force_nan_steps}
         self.val_odometry: OdometryMetric | None = None
@@ -643,3 +645,14 @@ def _compile_targets(compile: bool | Sequence[str]) -> tuple[str, ...]:
     if unknown:
         raise ValueError(f"model.compile: {unknown[0]!r} is not one of {COMPILE_TARGETS} (or true/false)")
     return names
+
+
+def _nets_meta(depth_net: nn.Module, pose_net: nn.Module, **extra: Any) -> dict[str, Any] | None:
+    """The checkpoint meta of two ``fusionvo.models`` nets, from the arguments they were built with
+    (None for nets that do not record them, e.g. a test's stand-ins)."""
+    pose_kwargs = getattr(pose_net, "init_kwargs", None)
+    depth_kwargs = getattr(depth_net, "init_kwargs", None)
+    if pose_kwargs is None or depth_kwargs is None:
+        return None
+    return build_checkpoint_meta(pose_name=type(pose_net).name, pose_kwargs=pose_kwargs, depth_kwargs=depth_kwargs,
+                                 **extra)

@@ -9,6 +9,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from fusionvo.models.recording import RecordsInitKwargs
 from fusionvo.models.resnet import FEATURE_CHANNELS, ResNetTrunk
 
 #: Decoder widths at strides 2, 4, 8, 16, 32 (Monodepth2's ``num_ch_dec``).
@@ -82,7 +83,7 @@ class DepthDecoder(nn.Module):
         return disp  # type: ignore[return-value]
 
 
-class DepthNet(nn.Module):
+class DepthNet(RecordsInitKwargs, nn.Module):
     """Monodepth2 depth network (14,329,236 parameters).
 
     ``forward(image)`` with ``image``: ``(B, 3, H, W)`` RGB in ``[0, 1]``, ``H`` and ``W`` divisible by 32,

@@ -20,6 +20,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from fusionvo.geometry import invert_transform, mat_to_pose_vec, pose_vec_to_mat
+from fusionvo.models.recording import RecordsInitKwargs
 from fusionvo.models.resnet import FEATURE_CHANNELS, STREAM_LABELS, ExchangeCount, ExchangeSpec, ResNetTrunk
 
 ROTATIONS = ("axisangle", "euler")
@@ -44,7 +45,7 @@ class PoseRegressor(nn.Module):
         return self.fc3(x)
 
 
-class PoseNet(nn.Module):
+class PoseNet(RecordsInitKwargs, nn.Module):
     """Base of the pose nets: input checks, pair stacking, output scale, precision handling.
 
     Args:
