@@ -15,7 +15,7 @@ from setuptools.command.build_py import build_py
 class BuildPyWithConf(build_py):
     def run(self) -> None:
         super().run()
-        if self.editable_mode:  # an editable install reads the checkout's conf/
+        if getattr(self, "editable_mode", False):  # an editable install reads the checkout's conf/
             return
         target = Path(self.build_lib) / "fusionvo" / "conf"
         shutil.rmtree(target, ignore_errors=True)
