@@ -85,8 +85,7 @@ def _condition_cells(blocks: list[dict[str, dict[str, float]]]) -> dict[tuple[st
         for condition in CONDITION_ORDER:
             values = [b[condition][metric] for b in blocks if metric in b.get(condition, {})]
             if values:
-                i = mean_interval(values)
-                cells[(metric, condition)] = Cell(i.mean, i.std, i.n, i.low, i.high)
+                cells[(metric, condition)] = mean_interval(values)
     return cells
 
 

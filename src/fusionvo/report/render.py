@@ -145,8 +145,7 @@ def _difference_text(comparison: Comparison, metric: str, decimals: int) -> str:
     found = comparison.differences.get(metric)
     if found is None:
         return "—"
-    i = found.interval
-    text = format_interval(Cell(i.mean, i.std, i.n, i.low, i.high), decimals)
+    text = format_interval(found.interval, decimals)
     return text if found.distinguishable else f"{text} n.d."
 
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fusionvo.report.records import AVERAGE, FUSION_OVERRIDE_KEYS, JobRun
-from fusionvo.report.stats import mean_interval
+from fusionvo.report.stats import Interval, mean_interval
 
 PAPER_ORDER: tuple[str, ...] = ("rgb", "depth", "early", "late", "middle", "mlf")
 # (metrics.json key, column title) in the paper's order; every metric is "lower is better".
@@ -32,15 +32,8 @@ NOT_RANKED = frozenset({"exchanged"})  # no "lower is better" for these
 BASELINE_LABEL = "straight (baseline)"
 
 
-@dataclass
-class Cell:
-    """One metric over the seeds of a row: mean, std (None for one seed), n, 95 % interval (None for one)."""
-
-    mean: float
-    std: float | None
-    n: int
-    low: float | None = None
-    high: float | None = None
+#: One metric over the seeds of a row: mean, std (None for one seed), n, 95 % interval (None for one).
+Cell = Interval
 
 
 @dataclass
@@ -143,9 +136,7 @@ def _aggregate(blocks: list[dict[str, dict[str, float]]], sequences: list[str], 
         values = [v for b in blocks if (v := _run_values(b, sequences, column)) is not None]
         if not values:
             continue
-        interval = mean_interval(values)
-        cells[column.key] = Cell(mean=interval.mean, std=interval.std, n=interval.n, low=interval.low,
-                                 high=interval.high)
+        cells[column.key] = mean_interval(values)
     return cells
 
 
