@@ -77,3 +77,21 @@ def test_a_job_is_kept_only_for_the_same_config_and_a_failure_only_unless_retrie
     assert completed_record(compose_train([*base, "skip_failed=false"], run_dir=tmp_path)) is None  # ...or retried
     (tmp_path / "metrics.json").write_text("{\"status\": \"ok\", ")  # cut short
     assert completed_record(cfg) is None
+
+
+def test_a_job_is_kept_from_another_checkout_and_whatever_its_image_logging(tiny_dataset: Path,
+                                                                           tmp_path: Path) -> None:
+    """The study's job records travel (experiments/results/, another machine): paths below the checkout
+    root are hashed relative to it, and how a run is shown is not part of what it computes."""
+    from fusionvo.utils.provenance import config_hash
+
+    def hashed(root: Path, *extra: str) -> str:
+        return config_hash(compose_train(
+            [*tiny_train_overrides(tiny_dataset), "fusion=mlf", f"paths.root_dir={root}",
+             f"data.root={root}/data/synthetic", f"model.depth_init={root}/data/depth_start/x/depth_start.ckpt",
+             *extra], run_dir=root / "logs" / "job"))
+
+    here = hashed(tmp_path / "checkout_a")
+    assert hashed(tmp_path / "checkout_b") == here
+    assert hashed(tmp_path / "checkout_b", "model.log_images_every_n_steps=7", "model.compile=true") == here
+    assert hashed(tmp_path / "checkout_a", "model.depth_frozen_steps=3") != here  # what it learns: kept apart

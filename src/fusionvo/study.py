@@ -25,6 +25,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from fusionvo.utils.cli import CONF_DIR
+from fusionvo.utils.provenance import RESULT_NEUTRAL_KEYS, drop_keys
 
 PRETRAIN_EXPERIMENT = "depth_pretrain"
 CHECKPOINT_NAME = "depth_start.ckpt"
@@ -61,7 +62,7 @@ def depth_start_fingerprint(cfg: DictConfig) -> str:
                for key in FINGERPRINT_SECTIONS}
     content["data"].pop("root", None)  # the data's identity below, not where it lies
     content["data"].pop("num_workers", None)
-    content["model"].pop("compile", None)  # how fast the step runs, not what it learns
+    drop_keys(content, RESULT_NEUTRAL_KEYS)  # how the run is shown or how fast, not what it learns
     content["data_identity"] = _data_identity(cfg)
     payload = json.dumps(content, sort_keys=True, default=str)
     return hashlib.sha256(payload.encode()).hexdigest()[:20]

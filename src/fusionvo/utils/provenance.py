@@ -20,8 +20,14 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 PACKAGES: tuple[str, ...] = ("torch", "lightning", "hydra-core", "fusionvo")
-# keys that say where or how a run is kept, not what it computes: a resumed study may change them
-CONFIG_HASH_IGNORED: tuple[str, ...] = ("paths", "skip_completed", "skip_failed", "logger", "callbacks.progress_bar")
+# keys that say how a run is shown (images, progress, summaries), not what it learns: the config hash
+# and the study's depth-start fingerprint both leave them out, so moving or retuning them keeps a study
+RESULT_NEUTRAL_KEYS: tuple[str, ...] = (
+    "model.log_images_every_n_steps", "model.num_log_images", "model.compile",
+    "callbacks.image_panels", "callbacks.progress_bar", "callbacks.model_summary", "callbacks.lr_monitor",
+)
+# ... plus where or how a run is kept: a resumed study may change them
+CONFIG_HASH_IGNORED: tuple[str, ...] = ("paths", "skip_completed", "skip_failed", "logger", *RESULT_NEUTRAL_KEYS)
 _SOURCE = Path(__file__).resolve().parents[1]
 
 
@@ -71,28 +77,41 @@ def provenance() -> dict[str, Any]:
     return {**git_state(), "versions": package_versions(), "hardware": hardware()}
 
 
-def _without_prefix(node: Any, prefix: str) -> Any:
-    """``node`` with every string under ``prefix`` (the run dir) re-rooted at ``<run_dir>``."""
+def _without_prefix(node: Any, prefix: str, marker: str = "<run_dir>") -> Any:
+    """``node`` with every string under ``prefix`` re-rooted at ``marker``."""
     if isinstance(node, dict):
-        return {k: _without_prefix(v, prefix) for k, v in node.items()}
+        return {k: _without_prefix(v, prefix, marker) for k, v in node.items()}
     if isinstance(node, list):
-        return [_without_prefix(v, prefix) for v in node]
+        return [_without_prefix(v, prefix, marker) for v in node]
     if isinstance(node, str) and prefix and node.startswith(prefix):
-        return "<run_dir>" + node[len(prefix):]
+        return marker + node[len(prefix):]
     return node
 
 
-def config_hash(cfg: DictConfig) -> str:
-    """A stable hash of the resolved config, without :data:`CONFIG_HASH_IGNORED` and the run dir's path."""
-    content = OmegaConf.to_container(cfg, resolve=True)
-    assert isinstance(content, dict)
-    content = _without_prefix(content, str((content.get("paths") or {}).get("output_dir") or ""))
-    for dotted in CONFIG_HASH_IGNORED:
+def drop_keys(content: dict[str, Any], dotted_keys: tuple[str, ...]) -> dict[str, Any]:
+    """``content`` (a plain nested dict, changed in place) without the ``dotted_keys`` it has."""
+    for dotted in dotted_keys:
         *parents, last = dotted.split(".")
         node: Any = content
         for key in parents:
             node = node.get(key) if isinstance(node, dict) else None
         if isinstance(node, dict):
             node.pop(last, None)
+    return content
+
+
+def config_hash(cfg: DictConfig) -> str:
+    """A stable hash of the resolved config, without :data:`CONFIG_HASH_IGNORED` and the run dir's path.
+
+    Paths below the run dir and below ``paths.root_dir`` are hashed relative to them, so a study
+    resumed from another checkout (another machine, the records under ``experiments/results/``)
+    keeps its jobs.
+    """
+    content = OmegaConf.to_container(cfg, resolve=True)
+    assert isinstance(content, dict)
+    paths = content.get("paths") or {}
+    content = _without_prefix(content, str(paths.get("output_dir") or ""))
+    content = _without_prefix(content, str(paths.get("root_dir") or ""), "<root_dir>")
+    drop_keys(content, CONFIG_HASH_IGNORED)
     payload = json.dumps(content, sort_keys=True, default=str)
     return hashlib.sha256(payload.encode()).hexdigest()[:20]
