@@ -87,7 +87,7 @@ def build_system(fusion: str, height: int, width: int, extra: tuple[str, ...] = 
     from fusionvo.builders import configure_cpu_allocator
 
     overrides = [f"fusion={fusion}", f"data.height={height}", f"data.width={width}",
-                 "model.log_images_every_n_steps=0", *extra]
+                 "callbacks.image_panels=null", *extra]
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
         cfg = compose("train", overrides=overrides)
     configure_cpu_allocator(cfg)  # as fusionvo.train does

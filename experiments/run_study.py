@@ -16,6 +16,11 @@ the data and its config are unchanged; every job then gets ``model.depth_init=<c
 ``report.md``, ``report.csv`` and ``plots/`` to ``experiments/results/<name>/`` together with
 ``study.json`` (the command, the sweep folder, the commit, the date).
 
+Job records: while a study runs (and when it ends), every finished job's record (metrics.json, its
+configs, trajectories; no checkpoints) is copied to ``experiments/results/<name>/jobs/<job>/``, which
+is committed with the report. ``--resume`` on another checkout or machine copies those records back into
+a sweep folder first, so a study spread over several sessions only trains what no session finished.
+
 Resume: every job runs with ``skip_completed=true``, so a study run again on the same sweep folder
 (``--resume``: the latest one of ``--name``, or ``--sweep-dir``) keeps each job whose run directory holds
 a ``metrics.json`` of the same composed config (its ``config_hash``) and trains the others: a killed
@@ -60,7 +65,7 @@ QUICK_OVERRIDES: tuple[str, ...] = (
     "callbacks.progress_bar=null",
     "callbacks.model_summary=null",
     "callbacks.last_checkpoint.every_n_train_steps=2",
-    "model.log_images_every_n_steps=0",
+    "callbacks.image_panels=null",
 )
 
 
@@ -116,6 +121,78 @@ def resolve_depth_start(choice: str, quick: bool, extra: Sequence[str]) -> tuple
     return ckpt, {**summary, "source": "experiment=depth_pretrain"}
 
 
+# What of a finished job travels with the repository: enough for the report and for a resume elsewhere
+# (the config hash re-roots paths below the checkout), not the checkpoints.
+JOB_RECORD_FILES = ("metrics.json", "config.yaml", ".hydra/config.yaml", ".hydra/overrides.yaml", ".hydra/hydra.yaml")
+JOB_RECORD_DIRS = ("trajectories",)
+ARCHIVE_EVERY_SECONDS = 60
+
+
+def _finished(job: Path) -> bool:
+    try:
+        return json.loads((job / "metrics.json").read_text()).get("status") in ("ok", "failed")
+    except (OSError, json.JSONDecodeError, AttributeError):
+        return False
+
+
+def archive_jobs(sweep_dir: Path, jobs_dir: Path) -> list[str]:
+    """Copy the record of every finished job of ``sweep_dir`` not yet (or differently) in ``jobs_dir``.
+
+    Returns:
+        The names of the jobs copied now.
+    """
+    copied = []
+    for job in sorted(p for p in sweep_dir.glob("*") if p.is_dir() and _finished(p)):
+        target = jobs_dir / job.name
+        if (target / "metrics.json").is_file() and \
+                (target / "metrics.json").read_bytes() == (job / "metrics.json").read_bytes():
+            continue
+        if target.exists():
+            shutil.rmtree(target)
+        for name in JOB_RECORD_FILES:
+            if (job / name).is_file():
+                (target / name).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(job / name, target / name)
+        for name in JOB_RECORD_DIRS:
+            if (job / name).is_dir():
+                shutil.copytree(job / name, target / name)
+        copied.append(job.name)
+    return copied
+
+
+def restore_jobs(jobs_dir: Path, sweep_dir: Path) -> list[str]:
+    """Copy the archived job records of ``jobs_dir`` into ``sweep_dir`` where it has no finished job of
+    that name (``skip_completed`` then keeps each one whose config is the same).
+
+    Returns:
+        The names of the jobs restored.
+    """
+    restored = []
+    for record in sorted(p for p in jobs_dir.glob("*") if p.is_dir() and _finished(p)) if jobs_dir.is_dir() else []:
+        target = sweep_dir / record.name
+        if _finished(target):
+            continue
+        if target.exists():
+            shutil.rmtree(target)
+        shutil.copytree(record, target)
+        restored.append(record.name)
+    return restored
+
+
+def run_archiving(command: Sequence[str], sweep_dir: Path, jobs_dir: Path) -> int:
+    """Run ``command`` and archive each job of ``sweep_dir`` as it finishes (a cut-off session keeps them)."""
+    proc = subprocess.Popen(command, cwd=REPO)
+    while True:
+        try:
+            returncode = proc.wait(timeout=ARCHIVE_EVERY_SECONDS)
+        except subprocess.TimeoutExpired:
+            returncode = None
+        for job in archive_jobs(sweep_dir, jobs_dir):
+            print(f"[study] job record kept: {jobs_dir / job}", flush=True)
+        if returncode is not None:
+            return returncode
+
+
 def latest_sweep(name: str) -> Path | None:
     """The newest study folder ``logs/study/<name>/<date_time>`` (None when there is none)."""
     folders = sorted(p for p in (SWEEPS / name).glob("*") if p.is_dir()) if (SWEEPS / name).is_dir() else []
@@ -140,9 +217,11 @@ def publish(sweep_dir: Path, results_dir: Path, provenance: dict) -> list[Path]:
     missing = [p for p in sources if not p.is_file()]
     if missing:
         raise FileNotFoundError(f"{missing[0]} not found: run `python -m fusionvo.report {sweep_dir}` first")
-    if results_dir.exists():
-        shutil.rmtree(results_dir)
-    results_dir.mkdir(parents=True)
+    if results_dir.exists():  # one study: everything of the previous report goes, its job records stay
+        for old in results_dir.iterdir():
+            if old.name != "jobs":
+                shutil.rmtree(old) if old.is_dir() else old.unlink()
+    results_dir.mkdir(parents=True, exist_ok=True)
     written = [Path(shutil.copy2(p, results_dir / p.name)) for p in sources]
     if (sweep_dir / "plots").is_dir():
         shutil.copytree(sweep_dir / "plots", results_dir / "plots")
@@ -169,6 +248,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--resume", action="store_true",
                         help="go on with the latest study of --name (or --sweep-dir): finished jobs are kept")
     parser.add_argument("--retry-failed", action="store_true", help="train the jobs that failed once more")
+    parser.add_argument("--archive-only", action="store_true",
+                        help="copy the finished jobs' records of --sweep-dir (default: the latest study) to "
+                             "experiments/results/<name>/jobs/ and stop")
     parser.add_argument("--dry-run", action="store_true", help="print the training command and stop")
     parser.add_argument("--depth-start", default="auto",
                         help="auto: the cached experiment=depth_pretrain checkpoint (trained if missing); "
@@ -177,13 +259,24 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     name = args.name or ("fusion_study_quick" if args.quick else "fusion_study")
     stamp = dt.datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
+    results_dir = (args.results_dir or RESULTS / name).resolve()
+    jobs_dir = results_dir / "jobs"
+    if args.archive_only:
+        sweep = args.sweep_dir or latest_sweep(name)
+        if sweep is None:
+            parser.error(f"--archive-only: no study under {SWEEPS / name}; give --sweep-dir")
+        copied = archive_jobs(sweep.resolve(), jobs_dir)
+        print(f"[study] {len(copied)} job record(s) copied from {sweep} to {jobs_dir}")
+        return 0
     if args.resume and args.sweep_dir is None:
         args.sweep_dir = latest_sweep(name)
-        if args.sweep_dir is None:
-            parser.error(f"--resume: no earlier study under {SWEEPS / name}")
-        print(f"[study] resuming {args.sweep_dir}", flush=True)
+        if args.sweep_dir is None and not any(jobs_dir.glob("*/metrics.json")):
+            parser.error(f"--resume: no earlier study under {SWEEPS / name} nor job records in {jobs_dir}")
+        print(f"[study] resuming {args.sweep_dir or f'the job records of {jobs_dir}'}", flush=True)
     sweep_dir = (args.sweep_dir or SWEEPS / name / stamp).resolve()
-    results_dir = (args.results_dir or RESULTS / name).resolve()
+    if args.resume:
+        restored = restore_jobs(jobs_dir, sweep_dir)
+        print(f"[study] {len(restored)} finished job(s) restored from {jobs_dir}", flush=True)
     commit = git_commit()  # before training: a long study may outlive the checkout's HEAD
     if args.dry_run:
         for seed in args.seeds:
@@ -198,16 +291,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     else:
         for command in commands:
             print(f"[study] training: {' '.join(command)}", flush=True)
-            done = subprocess.run(command, cwd=REPO)
+            returncode = run_archiving(command, sweep_dir, jobs_dir)
             # fusionvo.train records a failed job in its metrics.json and goes on; a non-zero exit here
             # means the sweep itself could not run (bad override, ...), so there is nothing to report.
-            if done.returncode != 0 and not any(sweep_dir.glob("*/metrics.json")):
-                print(f"[study] fusionvo.train exited with {done.returncode} and wrote no job: stopping",
-                      file=sys.stderr)
-                return done.returncode
+            if returncode != 0 and not any(sweep_dir.glob("*/metrics.json")):
+                print(f"[study] fusionvo.train exited with {returncode} and wrote no job: stopping", file=sys.stderr)
+                return returncode
 
     from fusionvo.report import make_report
 
+    archive_jobs(sweep_dir, jobs_dir)
     make_report(sweep_dir)
     provenance = {
         "name": name,

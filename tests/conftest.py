@@ -75,7 +75,7 @@ def tiny_train_overrides(root: Path, batch_size: int = 2, max_steps: int = 2) ->
         "callbacks.progress_bar=null",
         "callbacks.model_summary=null",
         "callbacks.last_checkpoint.every_n_train_steps=2",
-        "model.log_images_every_n_steps=1",
+        "callbacks.image_panels.every_n_steps=1",
     ]
 
 

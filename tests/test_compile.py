@@ -25,11 +25,11 @@ class _FirstLoss(pl.Callback):
 
 def _first_step(tiny_dataset: Path, run_dir: Path, compile_value: str) -> tuple[float, object]:
     overrides = [*tiny_train_overrides(tiny_dataset, max_steps=1), "fusion=rgb", f"model.compile={compile_value}",
-                 "train=true", "test=false", "callbacks.last_checkpoint=null", "model.log_images_every_n_steps=0",
+                 "train=true", "test=false", "callbacks.last_checkpoint=null", "callbacks.image_panels=null",
                  "trainer.limit_val_batches=0", "trainer.num_sanity_val_steps=0"]
     cfg = compose_train(overrides, run_dir=run_dir)
     torch.manual_seed(0)
-    system = build_system(cfg, run_dir=run_dir)
+    system = build_system(cfg)
     first = _FirstLoss()
     trainer = build_trainer(cfg)
     trainer.callbacks.append(first)
@@ -51,4 +51,4 @@ def test_a_compiled_training_step_matches_the_eager_one(tiny_dataset: Path, tmp_
 def test_an_unknown_compile_target_is_one_error_naming_it(tiny_dataset: Path, tmp_path: Path) -> None:
     cfg = compose_train([*tiny_train_overrides(tiny_dataset), "model.compile=[loss,optimizer]"], run_dir=tmp_path)
     with pytest.raises(Exception, match=r"model.compile: 'optimizer' is not one of"):
-        build_system(cfg, run_dir=tmp_path)
+        build_system(cfg)

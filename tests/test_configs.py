@@ -261,10 +261,10 @@ def test_the_model_config_is_the_system_signature_with_the_same_defaults() -> No
     assert model._target_ == "fusionvo.system.FusionVOSystem"
     parameters = inspect.signature(FusionVOSystem.__init__).parameters
     keys = {k for k in model if not k.startswith("_")}
-    # every key is an argument; the two others: the run dir (fusionvo.train adds it) and the checkpoint meta
-    # (built from the nets; an argument for converted releases)
+    # every key is an argument; the one other: the checkpoint meta (built from the nets; an argument for
+    # converted releases). The run dir is the callbacks' (callbacks.run_outputs), not the module's.
     assert keys <= set(parameters), keys - set(parameters)
-    assert set(parameters) - keys == {"self", "run_dir", "checkpoint_meta"}
+    assert set(parameters) - keys == {"self", "checkpoint_meta"}
     for key in keys:
         default = parameters[key].default
         value = model[key] if not OmegaConf.is_interpolation(model, key) else None
@@ -277,7 +277,7 @@ def test_the_checkpoint_meta_comes_from_the_nets_own_arguments(tiny_dataset: Pat
     from fusionvo.checkpoint import load_model_checkpoint, save_model_checkpoint
     cfg = compose_train([*tiny_train_overrides(tiny_dataset), "fusion=mlf", "fusion.pose_net.threshold=0.05"],
                         run_dir=tmp_path)
-    system = build_system(cfg, run_dir=tmp_path)
+    system = build_system(cfg)
     meta = system.checkpoint_meta
     # what the net was built with, its defaults included (not only the keys the yaml happens to list)
     assert meta["pose_net"] == {"name": "mlf", **{k: v for k, v in system.pose_net.init_kwargs.items() if k != "pretrained"}}

@@ -21,7 +21,7 @@ def dashboard_sweep(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory
     base = tmp_path_factory.mktemp("dashboards")
     sweep_dir = base / STUDY_DIR
     args = ["-m", *tiny_train_overrides(tiny_dataset, max_steps=1), "fusion=rgb,depth", "logger=many",
-            "model.log_images_every_n_steps=0", "callbacks.last_checkpoint=null", f"hydra.sweep.dir={sweep_dir}"]
+            "callbacks.image_panels=null", "callbacks.last_checkpoint=null", f"hydra.sweep.dir={sweep_dir}"]
     result = run_train_cli(args, cwd=base, timeout=600)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     for job, fusion in JOBS.items():

@@ -53,7 +53,7 @@ def test_average_follows_the_warm_up_decay_and_swaps_back() -> None:
 def test_validation_best_ckpt_and_test_use_the_average(tiny_dataset: Path, tmp_path: Path) -> None:
     run_dir = tmp_path / "ema"
     overrides = [*tiny_train_overrides(tiny_dataset, max_steps=3), "fusion=rgb", "model.ema_decay=0.9",
-                 "callbacks.last_checkpoint.every_n_train_steps=10", "model.log_images_every_n_steps=0"]
+                 "callbacks.last_checkpoint.every_n_train_steps=10", "callbacks.image_panels=null"]
     record = train(compose_train(overrides, run_dir=run_dir))
     assert record.status == "ok" and record.best_val["step"] == 3
 

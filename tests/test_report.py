@@ -334,3 +334,32 @@ def test_run_study_command_and_publish(study_dir: Path, tmp_path: Path) -> None:
     assert (results / "report.md").read_text() == (study_dir / "report.md").read_text()
     assert json.loads((results / "study.json").read_text())["seeds"] == [0, 1]
     assert not (results / "stale.txt").exists()
+
+
+def test_job_records_archived_and_restored_elsewhere_give_the_same_report(study_dir: Path, tmp_path: Path) -> None:
+    """A study spread over sessions: the finished jobs' records go to experiments/results/<name>/jobs/
+    (no checkpoints), come back into a fresh sweep folder, and report exactly as the original."""
+    run_study = load_run_study()
+    (study_dir / "0" / "checkpoints").mkdir()
+    (study_dir / "0" / "checkpoints" / "best.ckpt").write_bytes(b"weights")
+    jobs = tmp_path / "results" / "fusion_study" / "jobs"
+    copied = run_study.archive_jobs(study_dir, jobs)
+    assert copied == sorted(str(i) for i in range(13))  # 12 ok + 1 failed; the killed job has nothing to keep
+    assert not (jobs / "0" / "checkpoints").exists() and (jobs / "0" / "metrics.json").is_file()
+    assert run_study.archive_jobs(study_dir, jobs) == []  # nothing new
+
+    elsewhere = tmp_path / "other_machine" / "sweep"
+    elsewhere.mkdir(parents=True)
+    (elsewhere / "5").mkdir()  # a job of this sweep killed in flight: the record replaces it
+    assert run_study.restore_jobs(jobs, elsewhere) == copied
+    assert run_study.restore_jobs(jobs, elsewhere) == []  # finished jobs are never overwritten
+    original = make_report(study_dir, quiet=True)["table"]
+    restored = make_report(elsewhere, quiet=True)["table"]
+    killed = {"13"}  # the job without metrics.json has no record to keep
+    kept = [(r.label, r.n, r.cells) for r in original.rows if {run.job for run in r.runs} != killed]
+    assert len(kept) == len(original.rows) - 1
+    assert [(r.label, r.n, r.cells) for r in restored.rows] == kept
+
+    make_report(study_dir, quiet=True)
+    run_study.publish(study_dir, jobs.parent, {"name": "fusion_study"})  # a new report keeps the records
+    assert sorted(p.name for p in jobs.iterdir()) == copied

@@ -17,7 +17,7 @@ from conftest import compose_train, run_train_cli, tiny_train_overrides
 
 def _study_args(dataset: Path, sweep: Path) -> list[str]:
     return ["-m", *tiny_train_overrides(dataset, max_steps=1), "fusion=rgb,depth,early", "skip_completed=true",
-            "model.log_images_every_n_steps=0", "callbacks.last_checkpoint=null", f"hydra.sweep.dir={sweep}"]
+            "callbacks.image_panels=null", "callbacks.last_checkpoint=null", f"hydra.sweep.dir={sweep}"]
 
 
 def _status(job: Path) -> str | None:
@@ -93,5 +93,5 @@ def test_a_job_is_kept_from_another_checkout_and_whatever_its_image_logging(tiny
 
     here = hashed(tmp_path / "checkout_a")
     assert hashed(tmp_path / "checkout_b") == here
-    assert hashed(tmp_path / "checkout_b", "model.log_images_every_n_steps=7", "model.compile=true") == here
+    assert hashed(tmp_path / "checkout_b", "callbacks.image_panels.every_n_steps=7", "model.compile=true") == here
     assert hashed(tmp_path / "checkout_a", "model.depth_frozen_steps=3") != here  # what it learns: kept apart

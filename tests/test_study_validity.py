@@ -93,7 +93,7 @@ def test_the_exchange_gammas_get_their_own_learning_rate(tiny_dataset: Path, tmp
 
 def test_an_mlf_run_records_its_exchange_and_gamma_histograms(tiny_dataset: Path, tmp_path: Path) -> None:
     overrides = [*tiny_train_overrides(tiny_dataset, max_steps=1), "fusion=mlf", "callbacks.last_checkpoint=null",
-                 "model.log_images_every_n_steps=0"]
+                 "callbacks.image_panels=null"]
     train(compose_train(overrides, run_dir=tmp_path))
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     exchange = metrics["exchange"]
@@ -134,7 +134,7 @@ def test_the_report_shows_the_exchanged_share(tmp_path: Path) -> None:
 
 def _one_step_checkpoint(tiny_dataset: Path, run_dir: Path, fusion: str = "rgb") -> Path:
     overrides = [*tiny_train_overrides(tiny_dataset, max_steps=1), f"fusion={fusion}", "test=false",
-                 "callbacks.last_checkpoint=null", "model.log_images_every_n_steps=0"]
+                 "callbacks.last_checkpoint=null", "callbacks.image_panels=null"]
     record = train(compose_train(overrides, run_dir=run_dir))
     return Path(record.checkpoint)
 
@@ -190,7 +190,7 @@ def test_ground_truth_depth_source_feeds_the_true_disparity(tiny_dataset: Path, 
     datamodule.setup("fit")
     batch = finish_train_batch(next(iter(datamodule.train_dataloader())))
     assert batch["depth_gt"].shape == (2, 3, 1, *TINY_SIZE) and bool((batch["depth_gt"] > 0).any())
-    system = build_system(cfg, run_dir=tmp_path)
+    system = build_system(cfg)
     seen = {}
 
     def capture(module, args, kwargs):
@@ -291,11 +291,11 @@ def test_depth_frozen_steps_keep_the_depth_start(tiny_dataset: Path, tmp_path: P
     for frozen in (0, 2):
         overrides = [*tiny_train_overrides(tiny_dataset, max_steps=2), "fusion=mlf", f"model.depth_init={ckpt}",
                      f"model.depth_frozen_steps={frozen}", "test=false", "callbacks.last_checkpoint=null",
-                     "model.log_images_every_n_steps=0", "model.ema_decay=null"]
+                     "callbacks.image_panels=null", "model.ema_decay=null"]
         cfg = compose_train(overrides, run_dir=tmp_path / f"frozen{frozen}")
         from fusionvo.builders import build_trainer
 
-        system = build_system(cfg, run_dir=tmp_path / f"frozen{frozen}")
+        system = build_system(cfg)
         from hydra.utils import instantiate
 
         build_trainer(cfg).fit(system, datamodule=instantiate(cfg.data))

@@ -126,9 +126,9 @@ def test_nonfinite_loss_skips_the_step_and_training_goes_on(tiny_dataset: Path, 
 
     overrides = [*tiny_train_overrides(tiny_dataset, max_steps=2), "fusion=rgb", "debug_nan_steps=[0]",
                  "trainer.limit_val_batches=0", "test=false", "callbacks.last_checkpoint=null",
-                 "model.log_images_every_n_steps=0"]
+                 "callbacks.image_panels=null"]
     cfg = compose_train(overrides, run_dir=tmp_path)
-    system = build_system(cfg, run_dir=tmp_path)
+    system = build_system(cfg)
     trainer = build_trainer(cfg)
     snapshots = Snapshots()
     trainer.callbacks.append(snapshots)
@@ -149,7 +149,7 @@ def test_nonfinite_loss_skips_the_step_and_training_goes_on(tiny_dataset: Path, 
 def test_pose_lr_scale_gives_the_pose_net_its_own_scheduled_learning_rate(tiny_dataset: Path, tmp_path: Path) -> None:
     overrides = [*tiny_train_overrides(tiny_dataset), "fusion=mlf", "model.pose_lr_scale=10",
                  "model.scheduler_interval=step", "model.scheduler.milestones=[1]"]
-    system = build_system(compose_train(overrides, run_dir=tmp_path), run_dir=tmp_path)
+    system = build_system(compose_train(overrides, run_dir=tmp_path))
     config = system.configure_optimizers()
     optimizer, scheduler = config["optimizer"], config["lr_scheduler"]["scheduler"]
     depth_group, pose_group = optimizer.param_groups
@@ -174,7 +174,7 @@ def test_select_on_drives_best_val_and_the_checkpoint_monitor(tiny_dataset: Path
     # 4 steps, validation after steps 2 and 4: best_val follows rpe_rot, not t_rel
     run_dir = tmp_path / "run"
     overrides = [*tiny_train_overrides(tiny_dataset, max_steps=4), "fusion=rgb", "trainer.val_check_interval=2",
-                 "model.select_on=rpe_rot", "model.log_images_every_n_steps=0", "test=false"]
+                 "model.select_on=rpe_rot", "callbacks.image_panels=null", "test=false"]
     record = train(compose_train(overrides, run_dir=run_dir))
     rows = [r for r in read_csv_metrics(run_dir) if r.get("val/rpe_rot_avg")]
     # (the logger's step of a validation is the global step before it: 1 and 3)
@@ -203,7 +203,7 @@ def test_channels_last_keeps_the_same_parameters_in_oneDNN_layout(tiny_dataset: 
 def test_training_poses_tell_a_temporal_order_net_which_source_is_previous(tiny_dataset: Path, tmp_path: Path) -> None:
     """A converted release net sees time-ordered pairs: the t−1 source must be fed as [t−1, t] and inverted."""
     overrides = [*tiny_train_overrides(tiny_dataset), "fusion=early", "+fusion.pose_net.temporal_order=true"]
-    system = build_system(compose_train(overrides, run_dir=tmp_path), run_dir=tmp_path).eval()
+    system = build_system(compose_train(overrides, run_dir=tmp_path)).eval()
     h, w = TINY_SIZE
     g = torch.Generator().manual_seed(0)
     rgb = [torch.rand(2, 3, h, w, generator=g) for _ in range(3)]
@@ -230,9 +230,9 @@ def test_training_lowers_the_loss_on_held_out_frames(tiny_dataset: Path, tmp_pat
     overrides = [*tiny_train_overrides(tiny_dataset, batch_size=4, max_steps=40), "fusion=mlf",
                  "fusion.pose_net.antisymmetric=true", "model.pose_lr_scale=3", "model.optimizer.lr=2e-4",
                  "trainer.limit_val_batches=0", "test=false", "callbacks.last_checkpoint=null",
-                 "callbacks.model_checkpoint=null", "model.log_images_every_n_steps=0"]
+                 "callbacks.model_checkpoint=null", "callbacks.image_panels=null"]
     cfg = compose_train(overrides, run_dir=tmp_path)
-    system, datamodule = build_system(cfg, run_dir=tmp_path), instantiate(cfg.data)
+    system, datamodule = build_system(cfg), instantiate(cfg.data)
     datamodule.prepare_data()
     datamodule.setup("fit")
     held_out = SnippetDataset(datamodule._load_split("val"))  # no flips, no jitter
@@ -302,7 +302,7 @@ def _resume_overrides(root: Path) -> list[str]:
     # 3 batches per epoch, 6 steps = 2 epochs, last.ckpt every 2 steps (step 2 is mid-epoch 0)
     # with the weight EMA on, so that its state must survive the kill as well
     return [*tiny_train_overrides(root, max_steps=6), "fusion=rgb", "trainer.limit_train_batches=3", "model.ema_decay=0.9",
-            "trainer.limit_val_batches=0", "test=false", "model.log_images_every_n_steps=0"]
+            "trainer.limit_val_batches=0", "test=false", "callbacks.image_panels=null"]
 
 
 @pytest.fixture(scope="module")
@@ -413,7 +413,7 @@ def test_optuna_sweep_through_the_submitit_local_launcher(tiny_dataset: Path, tm
     sweep_dir = tmp_path / "sweep"
     args = ["hparams_search=mlf_optuna", "hydra/launcher=local", "hydra.sweeper.n_trials=2",
             "optimized_metric=ate_rmse", *tiny_train_overrides(tiny_dataset, max_steps=1), "test=false",
-            "model.log_images_every_n_steps=0", "callbacks.last_checkpoint=null", "callbacks.model_checkpoint=null",
+            "callbacks.image_panels=null", "callbacks.last_checkpoint=null", "callbacks.model_checkpoint=null",
             f"hydra.sweep.dir={sweep_dir}"]
     result = run_train_cli(args, cwd=tmp_path, timeout=400)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
@@ -453,6 +453,8 @@ def test_config_errors_are_one_line_and_exit_code_2(args: list[str], message: st
 
 
 def test_val_pairs_run_the_depth_net_once_per_frame(tiny_dataset: Path, tmp_path: Path) -> None:
+    from fusionvo.inference import consecutive_pairs, pair_disparities
+
     system = build_system(compose_train([*tiny_train_overrides(tiny_dataset), "fusion=rgb"], run_dir=tmp_path)).eval()
     calls = []
     system.depth_net.register_forward_hook(lambda module, args, out: calls.append(args[0].shape[0]))
@@ -462,8 +464,8 @@ def test_val_pairs_run_the_depth_net_once_per_frame(tiny_dataset: Path, tmp_path
     consecutive = {"frames": pairs, "seq_id": torch.zeros(4, dtype=torch.long), "index": torch.arange(4)}
     shuffled = {**consecutive, "index": torch.tensor([0, 2, 1, 3])}  # e.g. a DDP shard: not consecutive
     with torch.no_grad():
-        fast = system.pair_disparities(consecutive)
-        general = system.pair_disparities(shuffled)
+        fast, general = (pair_disparities(system.depth_net, b["frames"], consecutive_pairs(b["seq_id"], b["index"]))
+                         for b in (consecutive, shuffled))
     assert calls == [5, 8]
     assert fast.shape == (4, 2, 1, *TINY_SIZE)
     torch.testing.assert_close(fast, general, rtol=1e-5, atol=1e-6)
@@ -491,7 +493,7 @@ def test_straight_motion_baseline_is_exact_on_straight_ground_truth() -> None:
 
 def test_a_cli_run_prints_each_lightning_line_once_and_no_advertising(tiny_dataset: Path, tmp_path: Path) -> None:
     args = [*tiny_train_overrides(tiny_dataset, max_steps=1), "fusion=rgb", "test=false", "callbacks.last_checkpoint=null",
-            "model.log_images_every_n_steps=0", f"hydra.run.dir={tmp_path / 'run'}"]
+            "callbacks.image_panels=null", f"hydra.run.dir={tmp_path / 'run'}"]
     result = run_train_cli(args, cwd=tmp_path, timeout=300)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
     output = result.stdout + result.stderr
@@ -504,7 +506,7 @@ def test_model_alignment_reaches_the_validation_metric(tiny_dataset: Path, tmp_p
     values = {}
     for alignment in ("7dof", "none"):
         overrides = [*tiny_train_overrides(tiny_dataset, max_steps=1), "fusion=rgb", "test=false",
-                     "callbacks.last_checkpoint=null", "model.log_images_every_n_steps=0",
+                     "callbacks.last_checkpoint=null", "callbacks.image_panels=null",
                      f"model.alignment={alignment}"]
         record = train(compose_train(overrides, run_dir=tmp_path / alignment))
         values[alignment] = record.best_val["average"]["ate_rmse"]

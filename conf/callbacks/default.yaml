@@ -36,3 +36,13 @@ progress_bar:
 model_summary:
   _target_: lightning.pytorch.callbacks.RichModelSummary
   max_depth: 1
+image_panels:
+  # to the dashboards: input, disparity, warped sources and auto-mask every N training steps (0:
+  # never), the first validation batch's disparities and each validation's trajectories
+  _target_: fusionvo.callbacks.ImagePanels
+  every_n_steps: 250
+  num_images: 2
+run_outputs:
+  # into the run dir: trajectories/NN.txt and plots/ after the test, γ histograms (mlf)
+  _target_: fusionvo.callbacks.RunOutputs
+  dirpath: ${paths.output_dir}

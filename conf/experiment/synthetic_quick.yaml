@@ -65,8 +65,9 @@ model:
     milestones: [450]         # steps: halve both rates for the last 250 of the 700 steps
     gamma: 0.5
   scheduler_interval: step
-  log_images_every_n_steps: 140
 
 callbacks:
+  image_panels:
+    every_n_steps: 140
   last_checkpoint:
     every_n_train_steps: 140

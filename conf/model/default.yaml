@@ -55,7 +55,7 @@ compile: false
 # the same numbers, a faster step (0.83x the step time at 64x192 bf16-mixed on the 2-core CPU).
 channels_last: true
 # Validate, select and test an exponential moving average of the weights with this decay
-# (fusionvo.ema.WeightEMA); null: the weights as trained (the paper).
+# (fusionvo.callbacks.WeightAveraging, which the module attaches); null: the weights as trained (the paper).
 ema_decay: null
 # The validation average that selects best.ckpt (lower is better): t_rel, r_rel, ate_rmse, rpe_trans
 # or rpe_rot; callbacks.model_checkpoint.monitor follows it.
@@ -65,7 +65,3 @@ max_depth: 100.0
 # Trajectory alignment of the validation/test odometry metrics: 7dof (the monocular protocol), 6dof,
 # scale or none.
 alignment: 7dof
-# Images (input, disparity, warped source, auto-mask) every N training steps, and at most this
-# many validation batches' disparities per validation run.
-log_images_every_n_steps: 250
-num_log_images: 2

@@ -18,16 +18,15 @@ from fusionvo.utils.cli import root_cause
 log = logging.getLogger(__name__)
 
 
-def build_system(cfg: DictConfig, run_dir: str | Path | None = None):
+def build_system(cfg: DictConfig):
     """The :class:`~fusionvo.system.FusionVOSystem` of a composed config: ``cfg.model`` instantiated by Hydra
-    (nets, loss, optimiser and scheduler nested), plus the run directory (the checkpoint meta comes from
-    the nets themselves)."""
+    (nets, loss, optimiser and scheduler nested; the checkpoint meta comes from the nets themselves)."""
     from hydra.utils import instantiate
 
     # _convert_="all": plain lists and dicts, never OmegaConf containers, reach the module (its
     # hyper-parameters are saved in every checkpoint, which torch.load(weights_only=True) must read)
     try:
-        return instantiate(cfg.model, _convert_="all", run_dir=run_dir)
+        return instantiate(cfg.model, _convert_="all")
     except Exception as err:  # Hydra wraps the constructor's error: raise that one (one line for the user)
         raise root_cause(err) from None
 

@@ -88,6 +88,17 @@ def build_checkpoint_meta(
     }
 
 
+def nets_meta(depth_net: nn.Module, pose_net: nn.Module, **extra: Any) -> dict[str, Any] | None:
+    """The checkpoint meta of two ``fusionvo.models`` nets, from the arguments they were built with
+    (``init_kwargs``); None for nets that do not record them (e.g. a test's stand-ins)."""
+    pose_kwargs = getattr(pose_net, "init_kwargs", None)
+    depth_kwargs = getattr(depth_net, "init_kwargs", None)
+    if pose_kwargs is None or depth_kwargs is None:
+        return None
+    return build_checkpoint_meta(pose_name=type(pose_net).name, pose_kwargs=pose_kwargs, depth_kwargs=depth_kwargs,
+                                 **extra)
+
+
 def _prefixed_state(prefix: str, net: nn.Module) -> dict[str, torch.Tensor]:
     return {f"{prefix}{k}": v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
 

@@ -2,8 +2,8 @@
 
 Short self-supervised runs swing from one checkpoint to the next (the pose net's validation t_rel on
 the CPU default moved 10 → 26 → 14 % over 180 steps); the average of the last few dozen steps is both
-better and steadier. :class:`~fusionvo.system.FusionVOSystem` swaps the average into the nets for each
-validation (so ``best.ckpt``, saved during validation, holds it) and swaps the live weights back
+better and steadier. :class:`fusionvo.callbacks.WeightAveraging` swaps the average into the nets for
+each validation (so ``best.ckpt``, saved during validation, holds it) and swaps the live weights back
 afterwards; full checkpoints carry the average so a resumed run continues it exactly.
 """
 

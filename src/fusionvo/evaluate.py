@@ -34,7 +34,7 @@ from rich.table import Table
 
 from fusionvo.metrics.conditions import CONDITIONS, condition_breakdown, load_frame_conditions, load_sections
 from fusionvo.metrics.odometry import ALIGNMENTS, OdometryResult, average_summaries, kitti_odometry_metrics
-from fusionvo.trajectory import find_sequence_files, invert_affine, load_kitti_poses, sequence_name
+from fusionvo.trajectory import find_sequence_files, load_kitti_poses, sequence_name
 from fusionvo.utils.cli import CONF_DIR, one_line_errors
 from fusionvo.utils.run_files import json_safe
 
@@ -336,37 +336,15 @@ def write_plots(
     """Per sequence, all methods overlaid: ``trajectory_NN.png``, ``segment_errors_NN.png``, ``rpe_NN.png``
     (the last with ``sections[seq]`` shaded)."""
     # Imported here: matplotlib costs import time that metrics-only callers should not pay.
-    from fusionvo.plots import plot_rpe_along_sequence, plot_segment_errors, plot_trajectories
+    from fusionvo.plots import plot_sequence
 
     seqs = sorted(set().union(*(per_seq.keys() for per_seq in results.values())))
     if progress:
         seqs = track(seqs, description="Plotting", transient=True)
     paths = []
     for seq in seqs:
-        gt_world = invert_affine(gt[seq][0]) @ gt[seq]
         of_seq = {name: per_seq[seq] for name, per_seq in results.items() if seq in per_seq}
-        # Each result lives in the ground truth re-based to its first held frame; move it to frame 0's.
-        paths_xz = {
-            name: invert_affine(gt[seq][0]) @ gt[seq][r.frame_ids[0]] @ r.aligned
-            for name, r in of_seq.items()
-        }
-        title = f"Sequence {seq}"
-        paths.append(plot_trajectories(gt_world, paths_xz, plot_dir / f"trajectory_{seq}.png", title))
-        paths.append(
-            plot_segment_errors(
-                {name: r.per_length for name, r in of_seq.items()},
-                plot_dir / f"segment_errors_{seq}.png",
-                title,
-            )
-        )
-        paths.append(
-            plot_rpe_along_sequence(
-                {name: (r.rpe_frame_ids, r.rpe_trans_per_frame) for name, r in of_seq.items()},
-                plot_dir / f"rpe_{seq}.png",
-                title,
-                sections=(sections or {}).get(seq, ()),
-            )
-        )
+        paths += plot_sequence(seq, gt[seq], of_seq, plot_dir, sections=(sections or {}).get(seq, ()))
     return paths
 
 

@@ -11,12 +11,13 @@ Imports ``fusionvo.geometry`` only (the nets come in as arguments): no Lightning
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from collections.abc import Mapping, Sequence
+from typing import Any, NamedTuple
 
 import torch
 from torch import nn
 
-from fusionvo.geometry import invert_transform, pose_vec_to_mat
+from fusionvo.geometry import depth_to_disp, invert_transform, pose_vec_to_mat
 
 
 class ClipInference(NamedTuple):
@@ -119,3 +120,21 @@ def infer_pairs(
     disp = pair_disparities(depth_net, frames, consecutive=False)
     feed = disp if pose_disp is None else pose_disp
     return PairInference(disp, pair_motions(pose_net, frames[:, 0], frames[:, 1], feed[:, 0], feed[:, 1]))
+
+
+def true_disparity(batch: Mapping[str, Any], keys: Sequence[str], min_depth: float, max_depth: float) -> torch.Tensor:
+    """A batch's true depth as the depth net's sigmoid disparity ``(B, F, 1, H, W)``
+    (:func:`fusionvo.geometry.depth_to_disp`): what the pose net's depth stream gets with
+    ``fusion.depth_source=ground_truth``, the oracle bound.
+
+    Args:
+        batch: holds ``keys``.
+        keys: one key of a ``(B, F, 1, H, W)`` entry (training snippets: ``depth_gt``), or one
+            ``(B, 1, H, W)`` key per frame (evaluation pairs: ``depth_gt``, ``depth_gt_next``).
+    """
+    missing = [key for key in keys if batch.get(key) is None]
+    if missing:
+        raise ValueError(f"fusion.depth_source=ground_truth: the batch has no {missing[0]!r} (the data needs depth/ "
+                         f"maps, data.load_depth=true and data.train_depth=true)")
+    depth = batch[keys[0]] if len(keys) == 1 else torch.stack([batch[k] for k in keys], dim=1)
+    return depth_to_disp(depth.float(), min_depth, max_depth)

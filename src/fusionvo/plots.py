@@ -5,6 +5,8 @@
 - :func:`plot_rpe_along_sequence`: relative translation error of consecutive frames along the
   sequence (paper Fig. 3), the hard sections of the sequence (over-exposure, low light, repetitive
   texture) shaded.
+- :func:`plot_sequence`: the three figures above for one sequence and any methods, the one place that
+  moves every result into the ground truth's first-frame coordinates.
 - :func:`plot_gamma_histograms`: the BN scaling factors γ of every channel-exchange layer per stream,
   with the exchange threshold (the paper's analysis of γ).
 """
@@ -23,6 +25,7 @@ __all__ = [
     "plot_gamma_histograms",
     "plot_rpe_along_sequence",
     "plot_segment_errors",
+    "plot_sequence",
     "plot_trajectories",
 ]
 
@@ -135,6 +138,43 @@ def plot_rpe_along_sequence(
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     return _save(fig, path)
+
+
+def plot_sequence(
+    seq: str,
+    gt_poses: np.ndarray,
+    results: Mapping[str, object],
+    plot_dir: str | Path,
+    sections: Sequence[tuple[str, int, int]] = (),
+    title: str | None = None,
+) -> list[Path]:
+    """``trajectory_<seq>.png``, ``segment_errors_<seq>.png`` (if any segment) and ``rpe_<seq>.png``.
+
+    Args:
+        seq: the sequence name (file names, default title).
+        gt_poses: its ground-truth camera-to-world poses ``(N, 4, 4)``.
+        results: ``{method: OdometryResult}`` (:func:`fusionvo.metrics.kitti_odometry_metrics`); each
+            ``aligned`` trajectory lives in the ground truth re-based to its first held frame and is
+            moved to frame 0's here.
+        plot_dir: output folder.
+        sections: the hard sections ``[(kind, start, length), ...]`` shaded in the rpe figure.
+        title: default ``Sequence <seq>``.
+
+    Returns:
+        The images written.
+    """
+    from fusionvo.trajectory import rebase
+
+    plot_dir, title = Path(plot_dir), title or f"Sequence {seq}"
+    origin = rebase(gt_poses)
+    paths = [plot_trajectories(origin, {name: origin[r.frame_ids[0]] @ r.aligned for name, r in results.items()},
+                               plot_dir / f"trajectory_{seq}.png", title)]
+    per_length = {name: r.per_length for name, r in results.items() if r.per_length}
+    if per_length:
+        paths.append(plot_segment_errors(per_length, plot_dir / f"segment_errors_{seq}.png", title))
+    paths.append(plot_rpe_along_sequence({name: (r.rpe_frame_ids, r.rpe_trans_per_frame) for name, r in results.items()},
+                                         plot_dir / f"rpe_{seq}.png", title, sections=sections))
+    return paths
 
 
 def plot_gamma_histograms(gammas: Mapping[str, np.ndarray], threshold: float, path: str | Path) -> Path:

@@ -60,7 +60,7 @@ def train(cfg: DictConfig) -> RunRecord:
     configure_cpu_allocator(cfg)
     pl.seed_everything(cfg.seed, workers=True)
     datamodule = instantiate(cfg.data)
-    system = build_system(cfg, run_dir=run_dir)
+    system = build_system(cfg)
     trainer = build_trainer(cfg)  # with the configured callbacks and loggers
     log_config(trainer, cfg)
     if trainer.is_global_zero:

@@ -23,6 +23,7 @@ __all__ = [
     "invert_affine",
     "relative_transform",
     "relative_poses",
+    "rebase",
     "load_kitti_poses",
     "save_kitti_poses",
     "sequence_name",
@@ -117,6 +118,12 @@ def relative_transform(A: np.ndarray, B: np.ndarray) -> np.ndarray:
         ``(..., 4, 4)``.
     """
     return invert_affine(A) @ B
+
+
+def rebase(poses: np.ndarray, at: int = 0) -> np.ndarray:
+    """Camera-to-world poses ``(N, 4, 4)`` expressed relative to ``poses[at]`` (the frame the odometry
+    metrics align from): the one re-basing of every trajectory figure and metric."""
+    return invert_affine(poses[at]) @ poses
 
 
 def relative_poses(poses: np.ndarray) -> np.ndarray:

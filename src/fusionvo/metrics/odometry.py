@@ -25,14 +25,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import torch
 import torchmetrics
 from torchmetrics.utilities import dim_zero_cat
 
-from fusionvo.trajectory import as_homogeneous, chain_relative_poses, invert_affine
+from fusionvo.trajectory import as_homogeneous, chain_relative_poses, invert_affine, rebase
 
 __all__ = [
     "ALIGNMENTS",
@@ -278,8 +278,8 @@ def kitti_odometry_metrics(
 
     # Re-base both to the prediction's first frame; distances, and sub-sequence and RPE errors of
     # the ground truth, do not change under it, but the alignment and ATE do.
-    pred = invert_affine(pred[0]) @ pred
-    gt = invert_affine(gt[ids[0]]) @ gt
+    pred = rebase(pred)
+    gt = rebase(gt, at=int(ids[0]))
     gt_held = gt[ids]
     aligned, scale = align_trajectory(pred, gt_held, alignment)
 
@@ -464,3 +464,18 @@ class OdometryMetric(torchmetrics.Metric):
         """Clear the states and the trajectories / results of the last compute."""
         super().reset()
         self.trajectories, self.results = {}, {}
+
+
+def odometry_metric_of(datamodule: Any, split: str, alignment: str = "7dof") -> OdometryMetric:
+    """The :class:`OdometryMetric` of a data module's ``split`` (``sequences(split)``, ``gt_poses(split)``).
+
+    Raises:
+        ValueError: a sequence of the split has no ground-truth poses (one line naming them).
+    """
+    sequences = list(datamodule.sequences(split))
+    gt = datamodule.gt_poses(split)
+    missing = [s for s in sequences if s not in gt]
+    if missing:
+        raise ValueError(f"{split} sequences {missing} have no ground-truth poses (<root>/poses/NN.txt): "
+                         f"odometry metrics need them")
+    return OdometryMetric(gt, alignment=alignment, sequences=sequences)

@@ -60,7 +60,7 @@ def plot_trajectories(
     """
     from fusionvo.metrics import kitti_odometry_metrics
     from fusionvo.plots import plot_trajectories as plot_topdown
-    from fusionvo.trajectory import load_kitti_poses
+    from fusionvo.trajectory import load_kitti_poses, rebase
 
     out = Path(out_dir)
     variant_rows = [row for row in table.rows if row.kind == "variant"]
@@ -73,7 +73,7 @@ def plot_trajectories(
             warnings.append(f"sequence {seq}: no ground truth NN.txt found in {where}; no plot (pass gt_dir=)")
             continue
         gt, _ = load_kitti_poses(gt_path)
-        gt_rebased = np.linalg.solve(gt[:1], gt)  # the metrics re-base both trajectories to their first pose
+        gt_rebased = rebase(gt)  # as the metrics re-base both trajectories
         methods: dict[str, np.ndarray] = {}
         for row in variant_rows:
             run = _plot_run(row)

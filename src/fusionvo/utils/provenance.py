@@ -24,7 +24,7 @@ PACKAGES: tuple[str, ...] = ("torch", "lightning", "hydra-core", "fusionvo")
 # and the study's depth-start fingerprint both leave them out, so moving or retuning them keeps a study
 RESULT_NEUTRAL_KEYS: tuple[str, ...] = (
     "model.log_images_every_n_steps", "model.num_log_images", "model.compile",
-    "callbacks.image_panels", "callbacks.progress_bar", "callbacks.model_summary", "callbacks.lr_monitor",
+    "callbacks.image_panels", "callbacks.run_outputs", "callbacks.progress_bar", "callbacks.model_summary", "callbacks.lr_monitor",
 )
 # ... plus where or how a run is kept: a resumed study may change them
 CONFIG_HASH_IGNORED: tuple[str, ...] = ("paths", "skip_completed", "skip_failed", "logger", *RESULT_NEUTRAL_KEYS)

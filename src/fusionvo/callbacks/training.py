@@ -1,4 +1,4 @@
-"""Lightning callbacks of the training run: resume point, RNG state, non-finite-loss guard.
+"""Callbacks that keep a run going: resume point, RNG state, non-finite-loss guard.
 
 * :class:`LastCheckpoint`: ``checkpoints/last.ckpt`` every N optimiser steps and when training ends,
   written atomically (a run killed while writing keeps the previous file).
