@@ -49,14 +49,16 @@ class ImagePanels(Callback):
         self.every_n_steps = every_n_steps
         self.num_images = num_images
         self._due = False
+        self._step = 0  # the training step the panels show (counted before its optimiser step)
 
-    def _send(self, trainer: pl.Trainer, images: Mapping[str, np.ndarray]) -> None:
+    def _send(self, trainer: pl.Trainer, images: Mapping[str, np.ndarray], step: int | None = None) -> None:
         if trainer.is_global_zero and trainer.loggers:
-            log_images(trainer.loggers, dict(images), step=int(trainer.global_step))
+            log_images(trainer.loggers, dict(images), step=int(trainer.global_step if step is None else step))
 
     def on_train_batch_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule, batch: Any,
                              batch_idx: int) -> None:
-        self._due = bool(self.every_n_steps) and trainer.global_step % self.every_n_steps == 0
+        self._step = trainer.global_step
+        self._due = bool(self.every_n_steps) and self._step % self.every_n_steps == 0
 
     def on_train_batch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule, outputs: Any, batch: Any,
                            batch_idx: int) -> None:
@@ -71,7 +73,7 @@ class ImagePanels(Callback):
             "train/warped_prev": _stack_rows(panels["warped_prev"][:k]),
             "train/warped_next": _stack_rows(panels["warped_next"][:k]),
             "train/automask": _stack_rows(panels["automask"][:k]),
-        })
+        }, step=self._step)
 
     def on_validation_batch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule, outputs: Any,
                                 batch: Any, batch_idx: int, dataloader_idx: int = 0) -> None:
