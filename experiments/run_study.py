@@ -116,7 +116,9 @@ def resolve_depth_start(choice: str, quick: bool, extra: Sequence[str]) -> tuple
     from fusionvo.study import ensure_depth_start
 
     ckpt, record = ensure_depth_start([*(QUICK_OVERRIDES if quick else ()), *extra], root_dir=REPO)
-    summary = {key: record.get(key) for key in ("checkpoint", "fingerprint", "reused", "wall_seconds", "test_depth")}
+    summary = {key: record.get(key) for key in ("checkpoint", "fingerprint", "depth_weights_sha256", "reused",
+                                                "wall_seconds", "test_depth")}
+    summary["checkpoint"] = str(ckpt)
     print(f"[study] depth start: {ckpt} ({'reused' if record['reused'] else 'trained now'})", flush=True)
     return ckpt, {**summary, "source": "experiment=depth_pretrain"}
 

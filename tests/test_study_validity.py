@@ -281,6 +281,15 @@ def test_the_depth_start_is_cached_and_remade_when_its_config_changes(tmp_path: 
                                        train=fake_train)
     assert moved == first and record["reused"]
     assert torch.load(first, weights_only=True)["state_dict"]["depth_net.w"].item() == 1.0
+    # every job is handed a path that names the depth weights: a start retrained elsewhere with other
+    # weights (same config, other rounding) gets another path, hence another job config hash
+    assert first.name == f"depth_start_{record['depth_weights_sha256'][:12]}.ckpt"
+    (first.parent / "depth_start.ckpt").unlink()
+    first.unlink()
+    torch.save({"state_dict": {"depth_net.w": torch.full((1,), 7.0)}}, first.parent / "depth_start.ckpt")
+    retrained, record = ensure_depth_start(["trainer.max_steps=3"], cache_root=cache, root_dir=tmp_path,
+                                           train=fake_train)
+    assert retrained.parent == first.parent and retrained != first and record["reused"]
 
 
 def test_depth_frozen_steps_keep_the_depth_start(tiny_dataset: Path, tmp_path: Path) -> None:

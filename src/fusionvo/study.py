@@ -82,6 +82,35 @@ def cached_depth_start(cache_root: str | Path, fingerprint: str) -> Path | None:
     return ckpt if recorded == fingerprint else None
 
 
+def depth_weights_digest(ckpt: str | Path) -> str:
+    """SHA-256 of a checkpoint's depth-net tensors (names and bytes, in name order): what a depth start
+    hands every job (``model.depth_init`` loads only those)."""
+    import torch
+
+    state = torch.load(ckpt, map_location="cpu", weights_only=False)["state_dict"]
+    digest = hashlib.sha256()
+    for name in sorted(k for k in state if k.startswith("depth_net.")):
+        digest.update(name.encode())
+        digest.update(state[name].detach().contiguous().cpu().numpy().tobytes())
+    return digest.hexdigest()
+
+
+def named_by_weights(ckpt: Path, digest: str) -> Path:
+    """``depth_start_<digest[:12]>.ckpt`` next to ``ckpt`` (a hard link, else a copy): the path every job
+    gets, so that its config hash tells starts with other weights apart. The same config retrained
+    elsewhere need not give the same weights; a job of another start is then trained again."""
+    named = ckpt.with_name(f"{ckpt.stem}_{digest[:12]}{ckpt.suffix}")
+    if not named.is_file():
+        tmp = named.with_suffix(".tmp")
+        tmp.unlink(missing_ok=True)
+        try:
+            tmp.hardlink_to(ckpt)
+        except OSError:
+            shutil.copy2(ckpt, tmp)
+        tmp.replace(named)
+    return named
+
+
 def run_pretrain(overrides: Sequence[str], run_dir: Path) -> dict[str, Any]:
     """``python -m fusionvo.train experiment=depth_pretrain OVERRIDES`` into ``run_dir``; its metrics.json."""
     command = [sys.executable, "-m", "fusionvo.train", f"experiment={PRETRAIN_EXPERIMENT}",
@@ -112,7 +141,7 @@ def ensure_depth_start(
         train: ``(overrides, run_dir) -> metrics.json payload`` (default :func:`run_pretrain`).
 
     Returns:
-        ``(checkpoint path, depth_start.json record)``.
+        ``(checkpoint path named by its depth weights, depth_start.json record)``.
     """
     cfg = compose_pretrain_config(overrides, root_dir)
     fingerprint = depth_start_fingerprint(cfg)
@@ -121,7 +150,8 @@ def ensure_depth_start(
     folder = cache / fingerprint
     if found is not None:
         record = json.loads((folder / RECORD_NAME).read_text())
-        return found, {**record, "reused": True}
+        digest = depth_weights_digest(found)
+        return named_by_weights(found, digest), {**record, "depth_weights_sha256": digest, "reused": True}
     run_dir = folder / "run"
     if run_dir.exists():  # an interrupted earlier attempt
         shutil.rmtree(run_dir)
@@ -144,4 +174,5 @@ def ensure_depth_start(
                    for key in FINGERPRINT_SECTIONS},
     }
     (folder / RECORD_NAME).write_text(json.dumps(record, indent=2, default=str) + "\n")  # last: marks it complete
-    return ckpt, {**record, "reused": False}
+    digest = depth_weights_digest(ckpt)
+    return named_by_weights(ckpt, digest), {**record, "depth_weights_sha256": digest, "reused": False}
