@@ -219,6 +219,17 @@ def test_rotation_angle_known_values_and_clipping() -> None:
     assert rotation_angle(np.eye(3) * (1 + 1e-12)) == 0.0
 
 
+def test_a_run_holding_later_frames_is_drawn_on_them_in_frame_zero_coordinates() -> None:
+    gt = drive(120)
+    held = np.arange(30, 120)
+    moved = similarity(gt[held], 2.5, rot_y(0.4), np.array([3.0, -1.0, 7.0]))  # exact up to a similarity
+    result = kitti_odometry_metrics(moved, gt, alignment="7dof", frame_ids=held)
+    drawn = result.aligned_in_sequence_frame(gt)
+    np.testing.assert_allclose(drawn, (np.linalg.inv(gt[0]) @ gt)[held], atol=1e-6)
+    # Without the move the path would start at the origin, 30 frames (~30 m) away from its frames.
+    assert np.linalg.norm(result.aligned[0, :3, 3] - drawn[0, :3, 3]) > 20
+
+
 def test_short_sequence_has_no_segments() -> None:
     gt = drive(60)  # ~64 m < 100 m
     result = kitti_odometry_metrics(noisy(gt), gt)

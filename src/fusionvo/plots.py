@@ -167,7 +167,7 @@ def plot_sequence(
 
     plot_dir, title = Path(plot_dir), title or f"Sequence {seq}"
     origin = rebase(gt_poses)
-    paths = [plot_trajectories(origin, {name: origin[r.frame_ids[0]] @ r.aligned for name, r in results.items()},
+    paths = [plot_trajectories(origin, {name: r.aligned_in_sequence_frame(gt_poses) for name, r in results.items()},
                                plot_dir / f"trajectory_{seq}.png", title)]
     per_length = {name: r.per_length for name, r in results.items() if r.per_length}
     if per_length:

@@ -91,9 +91,9 @@ class ImagePanels(Callback):
         images = {}
         with tempfile.TemporaryDirectory() as tmp:
             for seq, result in metric.results.items():
-                origin = rebase(metric.gt_poses[seq])
+                gt_poses = metric.gt_poses[seq]
                 path = plots.plot_trajectories(
-                    origin, {pl_module.hparams.fusion: origin[result.frame_ids[0]] @ result.aligned},
+                    rebase(gt_poses), {pl_module.hparams.fusion: result.aligned_in_sequence_frame(gt_poses)},
                     Path(tmp) / f"{seq}.png", title=f"val sequence {seq}, step {trainer.global_step}")
                 images[f"val/trajectory/{seq}"] = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)
         self._send(trainer, images)

@@ -94,6 +94,18 @@ class OdometryResult:
     scale: float = 1.0
     alignment: str = field(default="7dof")
 
+    def aligned_in_sequence_frame(self, gt_poses: np.ndarray) -> np.ndarray:
+        """``aligned`` moved from the first held frame's coordinates to frame 0's (where every figure
+        draws the ground truth, ``rebase(gt_poses)``), so a run that holds only later frames lands on them.
+
+        Args:
+            gt_poses: the sequence's full ground truth ``(M, 4, 4)`` camera-to-world poses.
+
+        Returns:
+            ``(N, 4, 4)`` float64 poses.
+        """
+        return rebase(as_homogeneous(gt_poses))[int(self.frame_ids[0])] @ self.aligned
+
     def summary(self) -> dict[str, float]:
         """The five headline numbers ``{t_rel, r_rel, ate_rmse, rpe_trans, rpe_rot}`` as floats."""
         return {key: float(getattr(self, key)) for key in SUMMARY_KEYS}

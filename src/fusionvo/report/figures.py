@@ -84,7 +84,7 @@ def plot_trajectories(
             poses, frame_ids = load_kitti_poses(path)
             result = kitti_odometry_metrics(poses, gt, alignment=alignment, frame_ids=frame_ids)
             label = row.label if run.seed is None else f"{row.label} (seed {run.seed})"
-            methods[label] = result.aligned
+            methods[label] = result.aligned_in_sequence_frame(gt)
         written.append(plot_topdown(gt_rebased, methods, out / f"trajectory_{seq}.png", title=f"Sequence {seq}"))
     return written, warnings
 
