@@ -1,0 +1,115 @@
+"""Where a run's per-frame translation error (RPE t) comes from: step length or step direction.
+
+For each job of a study (its ``trajectories/NN.txt``) and for constant straight motion, evaluated like
+the run's metrics (7-DoF alignment per sequence), each consecutive pair's relative motion ``P_t`` is
+split against the ground truth's ``G_t``:
+
+- ``rpe_t``: the metric, ``|| trans(G_t^-1 P_t) ||`` (equals metrics.json's ``rpe_trans``);
+- ``speed_err``: ``| |t_P| - |t_G| |``, the step-length error alone (m);
+- ``rpe_t_true_speed``: ``rpe_t`` after each predicted step is rescaled to the true step length: what
+  is left is the direction (and rotation) error;
+- ``speed_cv``: the spread of ``|t_P| / |t_G|`` (std / mean): the frame-to-frame scale fluctuation that
+  a single 7-DoF scale per sequence cannot remove.
+
+Usage::
+
+    python experiments/rpe_decomposition.py experiments/results/fusion_study/jobs [RUN_DIR ...] \
+        --gt-dir data/synthetic_96x320/poses [--out experiments/results/rpe_decomposition_cpu.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from fusionvo.metrics import kitti_odometry_metrics
+from fusionvo.trajectory import invert_affine, load_kitti_poses, relative_poses
+from fusionvo.utils.run_files import straight_motion_trajectory
+
+COLUMNS = ("rpe_t", "speed_err", "rpe_t_true_speed", "speed_cv")
+
+
+def decompose(pred: np.ndarray, gt: np.ndarray, frame_ids: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Per consecutive pair: the RPE translation, its step-length part and what is left without it.
+
+    Args:
+        pred: ``(N, 4, 4)`` predicted camera-to-world poses (any scale and frame).
+        gt: ``(M, 4, 4)`` the sequence's ground truth.
+        frame_ids: ``(N,)`` ground-truth frame of each prediction (``None``: every frame).
+
+    Returns:
+        ``{"rpe_t", "speed_err", "rpe_t_true_speed", "ratio"}``, each ``(K,)`` over the pairs (t, t+1).
+    """
+    result = kitti_odometry_metrics(pred, gt, alignment="7dof", frame_ids=frame_ids)
+    pair = np.flatnonzero(np.diff(result.frame_ids) == 1)
+    p_rel = relative_poses(result.aligned)[pair]
+    g_rel = relative_poses(result.gt)[pair]
+    p_len = np.linalg.norm(p_rel[:, :3, 3], axis=1)
+    g_len = np.linalg.norm(g_rel[:, :3, 3], axis=1)
+    rescaled = p_rel.copy()
+    rescaled[:, :3, 3] *= (g_len / np.maximum(p_len, 1e-12))[:, None]
+    rpe_t = np.linalg.norm((invert_affine(g_rel) @ p_rel)[:, :3, 3], axis=1)
+    true_speed = np.linalg.norm((invert_affine(g_rel) @ rescaled)[:, :3, 3], axis=1)
+    np.testing.assert_allclose(rpe_t.mean(), result.rpe_trans, rtol=1e-9)  # the metric, recomputed
+    return {"rpe_t": rpe_t, "speed_err": np.abs(p_len - g_len), "rpe_t_true_speed": true_speed,
+            "ratio": p_len / np.maximum(g_len, 1e-12)}
+
+
+def summarise(parts: list[dict[str, np.ndarray]]) -> dict[str, float]:
+    """Pair-weighted means over the sequences (as the metrics average RPE), and the ratio's spread."""
+    cat = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+    return {"rpe_t": float(cat["rpe_t"].mean()), "speed_err": float(cat["speed_err"].mean()),
+            "rpe_t_true_speed": float(cat["rpe_t_true_speed"].mean()),
+            "speed_cv": float(cat["ratio"].std() / cat["ratio"].mean())}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("jobs", type=Path, nargs="+",
+                        help="run directories, or folders of them (each with metrics.json, trajectories/)")
+    parser.add_argument("--gt-dir", type=Path, required=True, help="folder of ground-truth NN.txt")
+    parser.add_argument("--out", type=Path, help="also write the table to this Markdown file")
+    args = parser.parse_args(argv)
+    jobs: list[Path] = []
+    for folder in args.jobs:
+        if (folder / "metrics.json").is_file():  # one run directory
+            jobs.append(folder)
+        elif folder.is_dir():
+            jobs += sorted((p for p in folder.iterdir() if (p / "metrics.json").is_file()),
+                           key=lambda p: (p.name.rsplit("-", 1)[0], p.name.rsplit("-", 1)[-1].zfill(4)))
+    if not jobs:
+        print(f"{' '.join(map(str, args.jobs))}: no run directory with a metrics.json", file=sys.stderr)
+        return 2
+    rows: list[tuple[str, dict[str, float]]] = []
+    straight: list[dict[str, np.ndarray]] = []
+    for job in jobs:
+        meta = json.loads((job / "metrics.json").read_text())
+        parts = []
+        for traj in sorted((job / "trajectories").glob("*.txt")):
+            gt_file = args.gt_dir / traj.name
+            if not gt_file.is_file():
+                print(f"{gt_file}: no ground truth for {traj}", file=sys.stderr)
+                return 2
+            gt, _ = load_kitti_poses(gt_file)
+            pred, ids = load_kitti_poses(traj)
+            parts.append(decompose(pred, gt, ids))
+            if job == jobs[0]:
+                straight.append(decompose(straight_motion_trajectory(gt), gt))
+        rows.append((f"{job.name} {meta.get('variant') or meta.get('fusion')}", summarise(parts)))
+    rows.append(("straight motion", summarise(straight)))
+    lines = ["| job | RPE t (m) | step-length error (m) | RPE t at the true step length (m) | step-length ratio CV |",
+             "|---|---:|---:|---:|---:|"]
+    lines += [f"| {name} | " + " | ".join(f"{row[c]:.3f}" for c in COLUMNS) + " |" for name, row in rows]
+    table = "\n".join(lines)
+    print(table)
+    if args.out:
+        args.out.write_text(table + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,63 @@
+"""experiments/rpe_decomposition.py: the per-frame translation error split into step length and the rest."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fusionvo.trajectory import chain_relative_poses, relative_poses
+from fusionvo.utils.run_files import straight_motion_trajectory
+from test_metrics import drive, noisy
+
+
+def load_script():
+    path = Path(__file__).resolve().parents[1] / "experiments" / "rpe_decomposition.py"
+    spec = importlib.util.spec_from_file_location("rpe_decomposition", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_a_run_wrong_only_in_step_length_has_all_its_rpe_in_the_step_length() -> None:
+    script = load_script()
+    gt = drive(300)
+    motions = relative_poses(gt)
+    factors = np.random.default_rng(3).uniform(0.6, 1.4, len(motions))
+    motions[:, :3, 3] *= factors[:, None]  # true directions and rotations, wrong step lengths
+    parts = script.decompose(chain_relative_poses(motions), gt)
+    np.testing.assert_allclose(parts["rpe_t"], parts["speed_err"], atol=1e-9)
+    assert parts["rpe_t"].mean() > 0.1
+    np.testing.assert_allclose(parts["rpe_t_true_speed"], 0.0, atol=1e-9)
+    summary = script.summarise([parts])
+    assert summary["speed_cv"] == pytest.approx(np.std(factors) / np.mean(factors), rel=1e-6)
+
+
+def test_direction_errors_stay_when_the_step_length_is_made_true() -> None:
+    script = load_script()
+    gt = drive(300)
+    parts = script.decompose(noisy(gt, sigma_t=0.05), gt)
+    assert parts["rpe_t_true_speed"].mean() > 0.02
+    straight = script.decompose(straight_motion_trajectory(gt), gt)
+    assert straight["rpe_t"].mean() > straight["rpe_t_true_speed"].mean()
+
+
+def test_the_cli_tabulates_run_dirs_and_names_a_missing_ground_truth(tmp_path: Path, capsys) -> None:
+    from fusionvo.trajectory import save_kitti_poses
+
+    script = load_script()
+    gt = drive(150)
+    (tmp_path / "gt").mkdir()
+    save_kitti_poses(tmp_path / "gt" / "09.txt", gt)
+    for name, pred in (("s-0", noisy(gt, seed=1)), ("s-1", noisy(gt, seed=2))):
+        run = tmp_path / "jobs" / name
+        (run / "trajectories").mkdir(parents=True)
+        (run / "metrics.json").write_text('{"variant": "rgb"}')
+        save_kitti_poses(run / "trajectories" / "09.txt", pred)
+    assert script.main([str(tmp_path / "jobs"), "--gt-dir", str(tmp_path / "gt"), "--out", str(tmp_path / "t.md")]) == 0
+    table = (tmp_path / "t.md").read_text()
+    assert table.count("\n") == 5 and "| s-1 rgb |" in table and "| straight motion |" in table
+    assert script.main([str(tmp_path / "jobs"), "--gt-dir", str(tmp_path)]) == 2
+    assert "no ground truth" in capsys.readouterr().err
