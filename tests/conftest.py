@@ -30,6 +30,16 @@ os.environ.setdefault("HYDRA_FULL_ERROR", "0")
 TINY_SIZE = (64, 192)
 
 
+def load_experiment_script(name: str):
+    """``experiments/<name>.py`` imported as a module (the scripts are not part of the package)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, REPO / "experiments" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def tiny_dataset_config():
     """The generator settings of the session dataset (tiny, no hard cases, 1x supersampling)."""
     from fusionvo.data.synthetic import SyntheticConfig

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import yaml
 
+from conftest import load_experiment_script
 from fusionvo.report import (
     BASELINE_LABEL,
     PAPER_ORDER,
@@ -295,18 +296,8 @@ def test_report_on_a_real_tiny_multirun(tiny_multirun: Path, tmp_path: Path) -> 
     assert markdown.count("| failed: ") == sum(m["status"] != "ok" for m in jobs.values())
 
 
-def load_run_study():
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[1] / "experiments" / "run_study.py"
-    spec = importlib.util.spec_from_file_location("run_study", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_run_study_command_and_publish(study_dir: Path, tmp_path: Path) -> None:
-    run_study = load_run_study()
+    run_study = load_experiment_script("run_study")
     command = run_study.train_command(tmp_path / "sweep", 2, quick=True, extra=["trainer=gpu"])
     assert command[1:6] == ["-m", "fusionvo.train", "-m", "experiment=fusion_study", f"hydra.sweep.dir={tmp_path / 'sweep'}"]
     assert "seed=2" in command and "trainer.max_steps=2" in command and command[-1] == "trainer=gpu"
@@ -339,7 +330,7 @@ def test_run_study_command_and_publish(study_dir: Path, tmp_path: Path) -> None:
 def test_job_records_archived_and_restored_elsewhere_give_the_same_report(study_dir: Path, tmp_path: Path) -> None:
     """A study spread over sessions: the finished jobs' records go to experiments/results/<name>/jobs/
     (no checkpoints), come back into a fresh sweep folder, and report exactly as the original."""
-    run_study = load_run_study()
+    run_study = load_experiment_script("run_study")
     (study_dir / "0" / "checkpoints").mkdir()
     (study_dir / "0" / "checkpoints" / "best.ckpt").write_bytes(b"weights")
     jobs = tmp_path / "results" / "fusion_study" / "jobs"

@@ -2,27 +2,19 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from conftest import load_experiment_script
 from fusionvo.trajectory import chain_relative_poses, relative_poses
 from fusionvo.utils.run_files import straight_motion_trajectory
 from test_metrics import drive, noisy
 
 
-def load_script():
-    path = Path(__file__).resolve().parents[1] / "experiments" / "rpe_decomposition.py"
-    spec = importlib.util.spec_from_file_location("rpe_decomposition", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_a_run_wrong_only_in_step_length_has_all_its_rpe_in_the_step_length() -> None:
-    script = load_script()
+    script = load_experiment_script("rpe_decomposition")
     gt = drive(300)
     motions = relative_poses(gt)
     factors = np.random.default_rng(3).uniform(0.6, 1.4, len(motions))
@@ -36,7 +28,7 @@ def test_a_run_wrong_only_in_step_length_has_all_its_rpe_in_the_step_length() ->
 
 
 def test_direction_errors_stay_when_the_step_length_is_made_true() -> None:
-    script = load_script()
+    script = load_experiment_script("rpe_decomposition")
     gt = drive(300)
     parts = script.decompose(noisy(gt, sigma_t=0.05), gt)
     assert parts["rpe_t_true_speed"].mean() > 0.02
@@ -47,7 +39,7 @@ def test_direction_errors_stay_when_the_step_length_is_made_true() -> None:
 def test_the_cli_tabulates_run_dirs_and_names_a_missing_ground_truth(tmp_path: Path, capsys) -> None:
     from fusionvo.trajectory import save_kitti_poses
 
-    script = load_script()
+    script = load_experiment_script("rpe_decomposition")
     gt = drive(150)
     (tmp_path / "gt").mkdir()
     save_kitti_poses(tmp_path / "gt" / "09.txt", gt)
