@@ -292,6 +292,8 @@ def test_report_on_a_real_tiny_multirun(tiny_multirun: Path, tmp_path: Path) -> 
     # the jobs' run records: the commit they ran at, RPE per condition (the tiny set: all normal)
     assert f"Commits: {jobs['0']['provenance']['commit'][:10]}" in markdown
     assert "## RPE by camera condition" in markdown and "RPE t (m) normal" in markdown
+    conditions = markdown.split("## RPE by camera condition")[1]
+    assert f"| {BASELINE_LABEL} | — |" in conditions  # the baseline has no seeds to count
     assert "mlf (debug_nan_steps=[]) − rgb (debug_nan_steps=[]) | 1 |" in markdown  # one seed: n.d.
     assert markdown.count("| failed: ") == sum(m["status"] != "ok" for m in jobs.values())
 

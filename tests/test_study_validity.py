@@ -116,7 +116,8 @@ def test_the_report_shows_the_exchanged_share(tmp_path: Path) -> None:
         folder = tmp_path / str(job)
         folder.mkdir()
         payload = {"fusion": variant, "variant": variant, "seed": 0, "status": "ok", "test": block,
-                   "test_depth": {"abs_rel": abs_rel}, "depth_init": "/ckpt/depth.ckpt",
+                   "test_depth": {"abs_rel": abs_rel},
+                   "depth_init": "/machine/checkout/data/depth_start/fp01/depth_start_866966fc4a53.ckpt",
                    "exchange": None if exchanged is None else {"mean_exchangeable": exchanged}}
         (folder / "metrics.json").write_text(json.dumps(payload))
     table = build_table(collect_runs(tmp_path))
@@ -127,6 +128,11 @@ def test_the_report_shows_the_exchanged_share(tmp_path: Path) -> None:
     assert "run_exchanged" not in rgb.cells
     markdown = to_markdown(table)
     assert "exchanged %" in markdown.splitlines()[0] and "| 12.50 |" in markdown
+    # the start is named by what names it on any machine: cache fingerprint and weights digest
+    from fusionvo.report.render import write_report
+
+    report = write_report(table, tmp_path / "report")["markdown"].read_text()
+    assert "Depth start (model.depth_init): .../depth_start/fp01/depth_start_866966fc4a53.ckpt.\n" in report
 
 
 # ---------------------------------------------------------------------------------- depth start

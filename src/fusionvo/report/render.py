@@ -15,7 +15,7 @@ from fusionvo.report.compare import (
     comparisons,
     condition_table,
 )
-from fusionvo.report.table import AVERAGE, RUN, Cell, ReportTable, Row
+from fusionvo.report.table import AVERAGE, BASELINE_LABEL, RUN, Cell, ReportTable, Row
 
 METHODS = (
     "Intervals: 95 % Student-t intervals over seeds, mean ± t(0.975, n−1)·s/√n (s: sample std, ddof=1); "
@@ -164,7 +164,8 @@ def conditions_markdown(table: ReportTable, decimals: int = 3) -> str | None:
         return None
     keys = [(m, c) for m, _ in CONDITION_METRICS for c in present]
     titles = [f"{dict(CONDITION_METRICS)[m]} {c}" for m, c in keys]
-    body = [[r.label, str(r.n), *[format_cell(r.cells.get(k), decimals) for k in keys]] for r in rows]
+    body = [[r.label, "—" if r.label == BASELINE_LABEL else str(r.n),
+             *[format_cell(r.cells.get(k), decimals) for k in keys]] for r in rows]
     return _markdown_table(["variant", "n", *titles], body)
 
 
@@ -175,10 +176,18 @@ def commits_line(table: ReportTable) -> str:
     return "Commits: " + "; ".join(f"{c} ({n} job{'s' * (n > 1)})" for c, n in sorted(counted.items())) + ".\n"
 
 
+def _start_name(path: str | None) -> str:
+    """The checkpoint's last three path parts (the study's cache: ``depth_start/<fingerprint>/
+    depth_start_<weights digest>.ckpt``), which name it on any machine; the folder above is local."""
+    if not path:
+        return "none (fresh depth net)"
+    parts = Path(path).parts
+    return path if len(parts) <= 3 else ".../" + "/".join(parts[-3:])
+
+
 def _depth_start_line(table: ReportTable) -> str:
     """Which depth-net start the variants used (``model.depth_init``)."""
-    starts = sorted({run.depth_init or "none (fresh depth net)" for row in table.rows if row.kind == "variant"
-                     for run in row.runs})
+    starts = sorted({_start_name(run.depth_init) for row in table.rows if row.kind == "variant" for run in row.runs})
     return f"Depth start (model.depth_init): {'; '.join(starts) if starts else 'n/a'}.\n"
 
 
