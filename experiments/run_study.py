@@ -195,6 +195,15 @@ def run_archiving(command: Sequence[str], sweep_dir: Path, jobs_dir: Path) -> in
             return returncode
 
 
+def jobs_depth_start(sweep_dir: Path) -> dict | None:
+    """The ``model.depth_init`` checkpoints the finished jobs of ``sweep_dir`` name (None: fresh depth nets)."""
+    starts = set()
+    for job in (p for p in sweep_dir.iterdir() if p.is_dir() and _finished(p)):
+        starts.add(json.loads((job / "metrics.json").read_text()).get("depth_init"))
+    named = sorted(s for s in starts if s)
+    return {"source": "the jobs' model.depth_init", "checkpoints": named} if named else None
+
+
 def latest_sweep(name: str) -> Path | None:
     """The newest study folder ``logs/study/<name>/<date_time>`` (None when there is none)."""
     folders = sorted(p for p in (SWEEPS / name).glob("*") if p.is_dir()) if (SWEEPS / name).is_dir() else []
@@ -304,6 +313,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     archive_jobs(sweep_dir, jobs_dir)
     make_report(sweep_dir)
+    if args.report_only:  # nothing resolved here: say which start the jobs themselves were given
+        depth_start = jobs_depth_start(sweep_dir)
     provenance = {
         "name": name,
         "commands": commands if not args.report_only else None,
@@ -313,6 +324,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "commit": commit,
         "date": stamp,
         "depth_start": depth_start,
+        "finished_jobs": sorted(p.name for p in sweep_dir.iterdir() if p.is_dir() and _finished(p)),
     }
     written = publish(sweep_dir, results_dir, provenance)
     print(f"[study] published {len(written)} files to {results_dir}")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -356,3 +357,22 @@ def test_job_records_archived_and_restored_elsewhere_give_the_same_report(study_
     make_report(study_dir, quiet=True)
     run_study.publish(study_dir, jobs.parent, {"name": "fusion_study"})  # a new report keeps the records
     assert sorted(p.name for p in jobs.iterdir()) == copied
+
+
+def test_report_only_publishes_which_jobs_finished_and_the_start_they_were_given(study_dir: Path,
+                                                                                  tmp_path: Path) -> None:
+    run_study = load_experiment_script("run_study")
+    sweep = tmp_path / "sweep"
+    shutil.copytree(study_dir, sweep)
+    for job in ("0", "1"):
+        metrics = json.loads((sweep / job / "metrics.json").read_text())
+        metrics["depth_init"] = "/m/data/depth_start/fp/depth_start_abc.ckpt"
+        (sweep / job / "metrics.json").write_text(json.dumps(metrics))
+    results = tmp_path / "results"
+    assert run_study.main(["--report-only", "--sweep-dir", str(sweep), "--results-dir", str(results)]) == 0
+    study = json.loads((results / "study.json").read_text())
+    assert study["finished_jobs"] == sorted(str(i) for i in range(13))  # the killed job 13 is not finished
+    assert study["depth_start"] == {"source": "the jobs' model.depth_init",
+                                    "checkpoints": ["/m/data/depth_start/fp/depth_start_abc.ckpt"]}
+    assert (results / "report.md").is_file() and sorted(p.name for p in (results / "jobs").iterdir()) == \
+        study["finished_jobs"]
