@@ -94,9 +94,13 @@ def main(argv: list[str] | None = None) -> int:
             if not gt_file.is_file():
                 print(f"{gt_file}: no ground truth for {traj}", file=sys.stderr)
                 return 2
-            gt, _ = load_kitti_poses(gt_file)
-            pred, ids = load_kitti_poses(traj)
-            parts.append(decompose(pred, gt, ids))
+            try:
+                gt, _ = load_kitti_poses(gt_file)
+                pred, ids = load_kitti_poses(traj)
+                parts.append(decompose(pred, gt, ids))
+            except ValueError as error:  # a malformed file: its name and line, no traceback
+                print(f"{traj}: {error}", file=sys.stderr)
+                return 2
             if job == jobs[0]:
                 straight.append(decompose(straight_motion_trajectory(gt), gt))
         rows.append((f"{job.name} {meta.get('variant') or meta.get('fusion')}", summarise(parts)))

@@ -53,3 +53,6 @@ def test_the_cli_tabulates_run_dirs_and_names_a_missing_ground_truth(tmp_path: P
     assert table.count("\n") == 5 and "| s-1 rgb |" in table and "| straight motion |" in table
     assert script.main([str(tmp_path / "jobs"), "--gt-dir", str(tmp_path)]) == 2
     assert "no ground truth" in capsys.readouterr().err
+    (tmp_path / "jobs" / "s-1" / "trajectories" / "09.txt").write_text("1 0 0\n")
+    assert script.main([str(tmp_path / "jobs"), "--gt-dir", str(tmp_path / "gt")]) == 2
+    assert "09.txt:1:" in capsys.readouterr().err
