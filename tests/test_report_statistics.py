@@ -15,7 +15,7 @@ from fusionvo.report.stats import mean_interval, paired_difference
 T2 = 4.302652729911275  # t(0.975, df=2)
 # test-average t_rel of three seeds per variant: hand-picked so that every case below is exact
 T_REL = {"rgb": (10.0, 12.0, 14.0), "mlf": (8.0, 9.0, 13.0), "early": (7.0, 9.0, 11.0),
-         "mlf exchange=none": (9.0, 10.0, 14.0)}
+         "mlf exchange=none": (9.0, 10.0, 14.0), "mlf gt-depth": (7.5, 8.0, 12.5)}
 CONDITION_RPE = {"normal": 0.10, "overexposed": 0.40, "low_light": 0.30}  # + 0.01 per seed
 
 
@@ -76,12 +76,18 @@ def three_seed_study(tmp_path: Path) -> Path:
     return tmp_path / "sweep"
 
 
-def test_every_variant_is_compared_with_rgb_and_mlf_with_its_ablation(three_seed_study: Path) -> None:
+def test_every_variant_is_compared_with_rgb_mlf_with_its_ablation_an_oracle_with_its_variant(
+        three_seed_study: Path) -> None:
     table = build_table(collect_runs(three_seed_study))
     found = {c.label: c for c in comparisons(table)}
-    assert set(found) == {"early − rgb", "mlf − rgb", "mlf − mlf exchange=none", "mlf exchange=none − rgb"}
+    assert set(found) == {"early − rgb", "mlf − rgb", "mlf − mlf exchange=none", "mlf exchange=none − rgb",
+                          "mlf gt-depth − rgb", "mlf gt-depth − mlf"}
     ablation = found["mlf − mlf exchange=none"].differences["t_rel"]  # -1, -1, -1
     assert ablation.interval.mean == pytest.approx(-1.0) and ablation.distinguishable
+    oracle = found["mlf gt-depth − mlf"].differences["t_rel"]  # -0.5, -1, -0.5
+    assert oracle.interval.mean == pytest.approx(-2 / 3) and oracle.interval.std == pytest.approx(math.sqrt(1 / 12))
+    assert not oracle.distinguishable  # half-width 4.303 · 0.2887 / √3 = 0.717 > 0.667: holds 0
+
     assert found["mlf − rgb"].differences["ate_rmse"].interval.mean == pytest.approx(-4.0)
     rgb = next(row for row in table.rows if row.label == "rgb")
     cell = rgb.cells["avg_t_rel"]
@@ -105,7 +111,7 @@ def test_report_prints_intervals_differences_conditions_and_commits(three_seed_s
     assert f"| mlf − rgb | 3 | {-4.0:.2f} [{-4 - 2 * half:.2f}, {-4 + 2 * half:.2f}] n.d. |" in markdown
     assert f"| early − rgb | 3 | {-6.0:.2f} [-6.00, -6.00] | {-3.0:.2f} [-3.00, -3.00] |" in markdown
     assert "not distinguishable" in markdown and "t(0.975, n−1)" in markdown
-    assert "Commits: abcdef0123 (8 jobs); abcdef0123 (dirty) (4 jobs)." in markdown
+    assert "Commits: abcdef0123 (10 jobs); abcdef0123 (dirty) (5 jobs)." in markdown  # seed 2 dirty
     assert "| mlf | 3 | 0.110 ± 0.010 | 0.410 ± 0.010 | 0.310 ± 0.010 |" in markdown
     import csv
 

@@ -14,6 +14,9 @@ from fusionvo.report.table import BASELINE_LABEL, Cell, ReportTable, Row
 REFERENCE = "rgb"
 # a row compared with its own ablation besides the reference
 ABLATIONS: dict[str, str] = {"mlf": "mlf exchange=none"}
+# an oracle row "<variant> gt-depth" (the depth stream fed the true depth) is compared with "<variant>":
+# how much that strategy is held back by the inferred depth
+ORACLE_SUFFIX = " gt-depth"
 # (key, title): test averages, then per-run values (run_values)
 DIFFERENCE_METRICS: tuple[tuple[str, str], ...] = (
     ("ate_rmse", "Δ RMSE (m)"), ("t_rel", "Δ t_rel (%)"), ("r_rel", "Δ r_rel (deg/100m)"),
@@ -57,13 +60,15 @@ def compare_rows(variant: Row, reference: Row) -> Comparison:
 
 
 def comparisons(table: ReportTable) -> list[Comparison]:
-    """Every variant row against the ``rgb`` row of the same other swept values, and mlf against its ablation."""
+    """Every variant row against the ``rgb`` row of the same other swept values, mlf against its ablation and
+    each oracle row ``X gt-depth`` against ``X``."""
     variants = [row for row in table.rows if row.kind == "variant"]
     by_name = {(row.fusion, tuple(sorted(row.params.items()))): row for row in variants}
     found: list[Comparison] = []
     for row in variants:
         params = tuple(sorted(row.params.items()))
-        for name in (REFERENCE, ABLATIONS.get(row.fusion)):
+        oracle_of = row.fusion.removesuffix(ORACLE_SUFFIX) if row.fusion.endswith(ORACLE_SUFFIX) else None
+        for name in (REFERENCE, ABLATIONS.get(row.fusion), oracle_of):
             reference = by_name.get((name, params)) if name is not None else None
             if reference is not None and reference is not row:
                 found.append(compare_rows(row, reference))
