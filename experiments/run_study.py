@@ -144,7 +144,7 @@ def archive_jobs(sweep_dir: Path, jobs_dir: Path) -> list[str]:
         The names of the jobs copied now.
     """
     copied = []
-    for job in sorted(p for p in sweep_dir.glob("*") if p.is_dir() and _finished(p)):
+    for job in finished_jobs(sweep_dir):
         target = jobs_dir / job.name
         if (target / "metrics.json").is_file() and \
                 (target / "metrics.json").read_bytes() == (job / "metrics.json").read_bytes():
@@ -195,11 +195,14 @@ def run_archiving(command: Sequence[str], sweep_dir: Path, jobs_dir: Path) -> in
             return returncode
 
 
+def finished_jobs(sweep_dir: Path) -> list[Path]:
+    """The job folders of ``sweep_dir`` with a complete metrics.json (ok or failed), by name."""
+    return sorted(p for p in sweep_dir.glob("*") if p.is_dir() and _finished(p))  # none before the sweep exists
+
+
 def jobs_depth_start(sweep_dir: Path) -> dict | None:
     """The ``model.depth_init`` checkpoints the finished jobs of ``sweep_dir`` name (None: fresh depth nets)."""
-    starts = set()
-    for job in (p for p in sweep_dir.iterdir() if p.is_dir() and _finished(p)):
-        starts.add(json.loads((job / "metrics.json").read_text()).get("depth_init"))
+    starts = {json.loads((job / "metrics.json").read_text()).get("depth_init") for job in finished_jobs(sweep_dir)}
     named = sorted(s for s in starts if s)
     return {"source": "the jobs' model.depth_init", "checkpoints": named} if named else None
 
@@ -324,7 +327,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "commit": commit,
         "date": stamp,
         "depth_start": depth_start,
-        "finished_jobs": sorted(p.name for p in sweep_dir.iterdir() if p.is_dir() and _finished(p)),
+        "finished_jobs": [job.name for job in finished_jobs(sweep_dir)],
     }
     written = publish(sweep_dir, results_dir, provenance)
     print(f"[study] published {len(written)} files to {results_dir}")
