@@ -101,7 +101,8 @@ def test_condition_table_averages_seeds_per_condition(three_seed_study: Path) ->
     assert mlf.n == 3
     assert mlf.cells[("rpe_trans", "overexposed")].mean == pytest.approx(0.41)  # 0.40 + 0.01·mean(0, 1, 2)
     assert mlf.cells[("rpe_rot", "low_light")].mean == pytest.approx(3.0)
-    assert rows[-1].label == "straight (baseline)" and rows[-1].cells[("rpe_trans", "normal")].mean == 0.17
+    assert rows[-1].label == "straight (baseline)" and rows[-1].n is None
+    assert rows[-1].cells[("rpe_trans", "normal")].mean == 0.17
 
 
 def test_report_prints_intervals_differences_conditions_and_commits(three_seed_study: Path) -> None:

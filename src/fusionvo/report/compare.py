@@ -77,10 +77,13 @@ def comparisons(table: ReportTable) -> list[Comparison]:
 
 @dataclass
 class ConditionRow:
-    """One row of the condition table: ``cells[(metric, condition)]`` over the row's seeds."""
+    """One row of the condition table: ``cells[(metric, condition)]`` over the row's seeds.
+
+    ``n`` is ``None`` for the straight-motion row: a baseline computed from the ground truth has no seeds.
+    """
 
     label: str
-    n: int
+    n: int | None
     cells: dict[tuple[str, str], Cell]
 
 
@@ -107,6 +110,6 @@ def condition_table(table: ReportTable) -> tuple[list[str], list[ConditionRow]]:
         baseline = baseline or next((r.baseline_conditions[AVERAGE] for r in row.runs
                                      if AVERAGE in r.baseline_conditions), None)
     if baseline is not None and rows:
-        rows.append(ConditionRow(BASELINE_LABEL, 1, _condition_cells([baseline])))
+        rows.append(ConditionRow(BASELINE_LABEL, None, _condition_cells([baseline])))
     present = [c for c in CONDITION_ORDER if any((m, c) in r.cells for r in rows for m, _ in CONDITION_METRICS)]
     return present, rows

@@ -15,7 +15,7 @@ from fusionvo.report.compare import (
     comparisons,
     condition_table,
 )
-from fusionvo.report.table import AVERAGE, BASELINE_LABEL, RUN, Cell, ReportTable, Row
+from fusionvo.report.table import AVERAGE, RUN, Cell, ReportTable, Row
 
 METHODS = (
     "Intervals: 95 % Student-t intervals over seeds, mean ± t(0.975, n−1)·s/√n (s: sample std, ddof=1); "
@@ -164,7 +164,7 @@ def conditions_markdown(table: ReportTable, decimals: int = 3) -> str | None:
         return None
     keys = [(m, c) for m, _ in CONDITION_METRICS for c in present]
     titles = [f"{dict(CONDITION_METRICS)[m]} {c}" for m, c in keys]
-    body = [[r.label, "—" if r.label == BASELINE_LABEL else str(r.n),
+    body = [[r.label, "—" if r.n is None else str(r.n),
              *[format_cell(r.cells.get(k), decimals) for k in keys]] for r in rows]
     return _markdown_table(["variant", "n", *titles], body)
 
