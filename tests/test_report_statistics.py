@@ -62,7 +62,9 @@ def _write_job(root: Path, num: int, variant: str, seed: int) -> None:
                "baseline_straight": {"09": average, "average": average},
                "test_conditions": {"09": conditions, "average": conditions},
                "baseline_straight_conditions": {"09": straight, "average": straight},
-               "provenance": {"commit": "abcdef0123456789", "dirty": seed == 2}}
+               "provenance": {"commit": "abcdef0123456789", "dirty": seed == 2},
+               # seed 2 from a start retrained elsewhere (another weights digest)
+               "depth_init": f"/m/data/depth_start/fp01/depth_start_{'bbb' if seed == 2 else 'aaa'}.ckpt"}
     (job / "metrics.json").write_text(json.dumps(metrics))
 
 
@@ -113,6 +115,8 @@ def test_report_prints_intervals_differences_conditions_and_commits(three_seed_s
     assert f"| early − rgb | 3 | {-6.0:.2f} [-6.00, -6.00] | {-3.0:.2f} [-3.00, -3.00] |" in markdown
     assert "not distinguishable" in markdown and "t(0.975, n−1)" in markdown
     assert "Commits: abcdef0123 (10 jobs); abcdef0123 (dirty) (5 jobs)." in markdown  # seed 2 dirty
+    assert ("Depth starts (model.depth_init): .../depth_start/fp01/depth_start_aaa.ckpt (seeds 0, 1); "
+            ".../depth_start/fp01/depth_start_bbb.ckpt (seed 2).\n") in markdown
     assert "| mlf | 3 | 0.110 ± 0.010 | 0.410 ± 0.010 | 0.310 ± 0.010 |" in markdown
     import csv
 

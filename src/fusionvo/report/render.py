@@ -186,9 +186,17 @@ def _start_name(path: str | None) -> str:
 
 
 def _depth_start_line(table: ReportTable) -> str:
-    """Which depth-net start the variants used (``model.depth_init``)."""
-    starts = sorted({_start_name(run.depth_init) for row in table.rows if row.kind == "variant" for run in row.runs})
-    return f"Depth start (model.depth_init): {'; '.join(starts) if starts else 'n/a'}.\n"
+    """Which depth-net start the variants used (``model.depth_init``); with several, the seeds of each,
+    since the paired differences pair runs of one seed (and so of one start)."""
+    seeds: dict[str, set] = {}
+    for row in table.rows:
+        for run in row.runs if row.kind == "variant" else ():
+            seeds.setdefault(_start_name(run.depth_init), set()).add(run.seed)
+    if len(seeds) < 2:
+        return f"Depth start (model.depth_init): {next(iter(seeds), 'n/a')}.\n"
+    named = [f"{start} (seed{'s' * (len(s) > 1)} {', '.join(str(x) for x in sorted(s, key=str))})"
+             for start, s in sorted(seeds.items())]
+    return f"Depth starts (model.depth_init): {'; '.join(named)}.\n"
 
 
 def _relative(path: Path, out: Path) -> str:
