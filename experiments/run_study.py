@@ -207,6 +207,12 @@ def jobs_depth_start(sweep_dir: Path) -> dict | None:
     return {"source": "the jobs' model.depth_init", "checkpoints": named} if named else None
 
 
+def jobs_seeds(sweep_dir: Path) -> list[int]:
+    """The seeds of the finished jobs of ``sweep_dir`` (what a ``--report-only`` study holds)."""
+    seeds = {json.loads((job / "metrics.json").read_text()).get("seed") for job in finished_jobs(sweep_dir)}
+    return sorted(s for s in seeds if isinstance(s, int))
+
+
 def latest_sweep(name: str) -> Path | None:
     """The newest study folder ``logs/study/<name>/<date_time>`` (None when there is none)."""
     folders = sorted(p for p in (SWEEPS / name).glob("*") if p.is_dir()) if (SWEEPS / name).is_dir() else []
@@ -316,13 +322,15 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     archive_jobs(sweep_dir, jobs_dir)
     make_report(sweep_dir)
-    if args.report_only:  # nothing resolved here: say which start the jobs themselves were given
+    seeds = args.seeds
+    if args.report_only:  # nothing resolved or trained here: say what the jobs themselves hold
         depth_start = jobs_depth_start(sweep_dir)
+        seeds = jobs_seeds(sweep_dir)
     provenance = {
         "name": name,
         "commands": commands if not args.report_only else None,
         "sweep_dir": str(sweep_dir),
-        "seeds": args.seeds,
+        "seeds": seeds,
         "quick": args.quick,
         "commit": commit,
         "date": stamp,

@@ -372,6 +372,7 @@ def test_report_only_publishes_which_jobs_finished_and_the_start_they_were_given
     assert run_study.main(["--report-only", "--sweep-dir", str(sweep), "--results-dir", str(results)]) == 0
     study = json.loads((results / "study.json").read_text())
     assert study["finished_jobs"] == sorted(str(i) for i in range(13))  # the killed job 13 is not finished
+    assert study["seeds"] == [0, 1, 2]  # those of the finished jobs (mlf seed 2 failed), not --seeds' default
     assert study["depth_start"] == {"source": "the jobs' model.depth_init",
                                     "checkpoints": ["/m/data/depth_start/fp/depth_start_abc.ckpt"]}
     assert (results / "report.md").is_file() and sorted(p.name for p in (results / "jobs").iterdir()) == \
