@@ -96,6 +96,18 @@ def test_every_variant_is_compared_with_rgb_mlf_with_its_ablation_an_oracle_with
     assert (cell.mean, cell.n) == (12.0, 3) and cell.high == pytest.approx(12.0 + T2 * 2 / math.sqrt(3))
 
 
+def test_seeds_from_different_depth_starts_pool_into_one_row(three_seed_study: Path) -> None:
+    """The start is part of a seed's replicate (retrained per machine), not a treatment to split on."""
+    for job in three_seed_study.iterdir():
+        seed = json.loads((job / "metrics.json").read_text())["seed"]
+        (job / ".hydra").mkdir()
+        (job / ".hydra" / "overrides.yaml").write_text(
+            f"- seed={seed}\n- model.depth_init=/m/depth_start_{'bbb' if seed == 2 else 'aaa'}.ckpt\n")
+    rows = [r for r in build_table(collect_runs(three_seed_study)).rows if r.kind == "variant"]
+    assert [(r.label, r.n) for r in rows if r.label == "rgb"] == [("rgb", 3)]
+    assert all(r.n == 3 for r in rows)
+
+
 def test_condition_table_averages_seeds_per_condition(three_seed_study: Path) -> None:
     present, rows = condition_table(build_table(collect_runs(three_seed_study)))
     assert present == ["normal", "overexposed", "low_light"]  # repetitive: no pair in these runs

@@ -88,12 +88,18 @@ class ReportTable:
     notes: list[str] = field(default_factory=list)
 
 
+# Keys that belong to a seed's replicate, not to a treatment: a study whose seeds were trained from
+# different depth starts (one per machine) pools them; the report names each start with its seeds.
+REPLICATE_KEYS = frozenset({"model.depth_init"})
+
+
 def _swept_keys(runs: Sequence[JobRun]) -> list[str]:
-    """Override keys whose value differs between jobs, except the fusion and seed keys."""
+    """Override keys whose value differs between jobs, except the fusion, seed and replicate keys."""
     keys = sorted({k for run in runs for k in run.overrides})
     swept = []
     for key in keys:
-        if key in FUSION_OVERRIDE_KEYS or key.split(".")[-1] == "seed" or key.startswith("hydra."):
+        if key in FUSION_OVERRIDE_KEYS or key in REPLICATE_KEYS or key.split(".")[-1] == "seed" \
+                or key.startswith("hydra."):
             continue
         if len({run.overrides.get(key) for run in runs}) > 1:
             swept.append(key)
