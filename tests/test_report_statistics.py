@@ -108,6 +108,17 @@ def test_seeds_from_different_depth_starts_pool_into_one_row(three_seed_study: P
     assert all(r.n == 3 for r in rows)
 
 
+def test_a_seed_whose_runs_started_from_different_depth_starts_is_not_paired(three_seed_study: Path) -> None:
+    rgb_seed2 = next(j for j in three_seed_study.iterdir()
+                     if (m := json.loads((j / "metrics.json").read_text()))["variant"] == "rgb" and m["seed"] == 2)
+    metrics = json.loads((rgb_seed2 / "metrics.json").read_text())
+    metrics["depth_init"] = "/m/data/depth_start/fp01/depth_start_ccc.ckpt"  # rgb seed 2 from another start
+    (rgb_seed2 / "metrics.json").write_text(json.dumps(metrics))
+    found = {c.label: c for c in comparisons(build_table(collect_runs(three_seed_study)))}
+    assert found["mlf − rgb"].differences["t_rel"].seeds == (0, 1)
+    assert found["mlf − mlf exchange=none"].differences["t_rel"].seeds == (0, 1, 2)
+
+
 def test_condition_table_averages_seeds_per_condition(three_seed_study: Path) -> None:
     present, rows = condition_table(build_table(collect_runs(three_seed_study)))
     assert present == ["normal", "overexposed", "low_light"]  # repetitive: no pair in these runs

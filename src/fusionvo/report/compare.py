@@ -45,15 +45,23 @@ def run_value(run: JobRun, metric: str) -> float | None:
     return value if value is not None else run.run_values.get(metric)
 
 
-def _by_seed(row: Row, metric: str) -> dict[int, float]:
-    return {run.seed: v for run in row.runs if run.seed is not None and (v := run_value(run, metric)) is not None}
+def _by_seed(row: Row, metric: str, seeds: set[int]) -> dict[int, float]:
+    return {run.seed: v for run in row.runs if run.seed in seeds and (v := run_value(run, metric)) is not None}
+
+
+def _pairable_seeds(variant: Row, reference: Row) -> set[int]:
+    """Seeds both rows ran from the same depth start: the start is pooled with the seeds (a replicate
+    key), so a seed whose two runs started elsewhere is no pair."""
+    start = {run.seed: run.depth_init for run in reference.runs if run.seed is not None}
+    return {run.seed for run in variant.runs if run.seed in start and start[run.seed] == run.depth_init}
 
 
 def compare_rows(variant: Row, reference: Row) -> Comparison:
     """The paired differences of every :data:`DIFFERENCE_METRICS` both rows have."""
     differences = {}
+    seeds = _pairable_seeds(variant, reference)
     for metric, _ in DIFFERENCE_METRICS:
-        found = paired_difference(_by_seed(variant, metric), _by_seed(reference, metric))
+        found = paired_difference(_by_seed(variant, metric, seeds), _by_seed(reference, metric, seeds))
         if found is not None:
             differences[metric] = found
     return Comparison(variant, reference, differences)

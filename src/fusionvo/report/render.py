@@ -194,7 +194,7 @@ def _depth_start_line(table: ReportTable) -> str:
             seeds.setdefault(_start_name(run.depth_init), set()).add(run.seed)
     if len(seeds) < 2:
         return f"Depth start (model.depth_init): {next(iter(seeds), 'n/a')}.\n"
-    named = [f"{start} (seed{'s' * (len(s) > 1)} {', '.join(str(x) for x in sorted(s, key=str))})"
+    named = [f"{start} (seed{'s' * (len(s) > 1)} {', '.join(str(x) for x in sorted(s, key=lambda x: (x is None, x or 0)))})"
              for start, s in sorted(seeds.items())]
     return f"Depth starts (model.depth_init): {'; '.join(named)}.\n"
 
