@@ -104,6 +104,29 @@ def train_command(
     ]
 
 
+# Overrides that pick or tune the pose-net variant under study: the depth start is the depth net with the
+# RGB pose net (experiment=depth_pretrain) whatever the rows, so these never reach it.
+STUDY_ROW_KEYS = ("variant", "fusion", "experiment_name", "hydra")
+
+
+def depth_start_overrides(extra: Sequence[str]) -> tuple[list[str], list[str]]:
+    """Split the study's extra overrides into those the depth start takes and those it leaves out.
+
+    Left out: the row keys (``STUDY_ROW_KEYS`` and below) and every sweep (``a=1,2``, ``range(...)``):
+    one start is shared by all jobs of a sweep, so it is trained from the unswept config.
+    """
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parser = OverridesParser.create()
+    kept, left_out = [], []
+    for text in extra:
+        override = parser.parse_override(text)
+        key = override.key_or_group.removeprefix("+").removeprefix("~")
+        row_key = any(key == root or key.startswith(f"{root}.") or key.startswith(f"{root}/") for root in STUDY_ROW_KEYS)
+        (left_out if row_key or override.is_sweep_override() else kept).append(text)
+    return kept, left_out
+
+
 def resolve_depth_start(choice: str, quick: bool, extra: Sequence[str]) -> tuple[Path | None, dict | None]:
     """``--depth-start``: ``none`` (fresh depth nets), a checkpoint path, or ``auto`` (the cached pretraining)."""
     if choice == "none":
@@ -115,7 +138,11 @@ def resolve_depth_start(choice: str, quick: bool, extra: Sequence[str]) -> tuple
         return path, {"checkpoint": str(path), "source": "given"}
     from fusionvo.study import ensure_depth_start
 
-    ckpt, record = ensure_depth_start([*(QUICK_OVERRIDES if quick else ()), *extra], root_dir=REPO)
+    kept, left_out = depth_start_overrides(extra)
+    if left_out:
+        print(f"[study] depth start: the study's row and sweep overrides are not applied to it: {' '.join(left_out)}",
+              flush=True)
+    ckpt, record = ensure_depth_start([*(QUICK_OVERRIDES if quick else ()), *kept], root_dir=REPO)
     summary = {key: record.get(key) for key in ("checkpoint", "fingerprint", "depth_weights_sha256", "reused",
                                                 "wall_seconds", "test_depth")}
     summary["checkpoint"] = str(ckpt)

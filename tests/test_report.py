@@ -330,6 +330,22 @@ def test_run_study_command_and_publish(study_dir: Path, tmp_path: Path) -> None:
     assert not (results / "stale.txt").exists()
 
 
+def test_a_grid_over_a_study_row_shares_the_study_depth_start() -> None:
+    """``run_study.py -- variant=mlf fusion.lambda_reg=1e-4,1e-3``: the row and sweep overrides stay off the
+    depth start (composing them there raised Hydra's "ambiguous value"), so the grid reuses the study's start;
+    an override of the data or trainer still reaches it."""
+    from fusionvo.study import compose_pretrain_config, depth_start_fingerprint
+
+    run_study = load_experiment_script("run_study")
+    grid = ["variant=mlf", "fusion.lambda_reg=2e-5,1e-4", "fusion.pose_net.threshold=0.02,0.05",
+            "model.loss.lambda_gc=0.1,1.0", "experiment_name=exchange_grid", "data.batch_size=4"]
+    kept, left_out = run_study.depth_start_overrides(grid)
+    assert kept == ["data.batch_size=4"] and left_out == grid[:5]
+    fingerprint = depth_start_fingerprint(compose_pretrain_config(["data.batch_size=4"]))
+    assert depth_start_fingerprint(compose_pretrain_config(kept)) == fingerprint
+    assert depth_start_fingerprint(compose_pretrain_config([])) != fingerprint
+
+
 def test_job_records_archived_and_restored_elsewhere_give_the_same_report(study_dir: Path, tmp_path: Path) -> None:
     """A study spread over sessions: the finished jobs' records go to experiments/results/<name>/jobs/
     (no checkpoints), come back into a fresh sweep folder, and report exactly as the original."""
