@@ -87,12 +87,13 @@ def parse_seeds(text: str) -> list[int]:
 
 def train_command(
     sweep_dir: Path, seed: int, quick: bool, extra: Sequence[str], depth_init: Path | None = None,
-    retry_failed: bool = False,
+    retry_failed: bool = False, pose_start: bool = False,
 ) -> list[str]:
     """The ``fusionvo.train`` multirun of one seed of the study (finished jobs are kept, not retrained).
 
     One multirun per seed, all in ``sweep_dir`` (jobs ``seed<S>-<n>``): a study stopped part-way has
-    every variant of its first seeds rather than every seed of its first variants.
+    every variant of its first seeds rather than every seed of its first variants. ``pose_start``: the
+    pose nets' trunks start from the depth start's RGB pose net too (``model.pose_init``).
     """
     return [
         sys.executable, "-m", "fusionvo.train", "-m", "experiment=fusion_study",
@@ -101,12 +102,13 @@ def train_command(
         *(QUICK_OVERRIDES if quick else ()), *extra,
         *([f"model.depth_init={depth_init}", f"model.depth_frozen_steps={DEPTH_START_FROZEN_STEPS}"]
           if depth_init is not None else []),
+        *([f"model.pose_init={depth_init}"] if pose_start and depth_init is not None else []),
     ]
 
 
 # Overrides that pick or tune the pose-net variant under study: the depth start is the depth net with the
 # RGB pose net (experiment=depth_pretrain) whatever the rows, so these never reach it.
-STUDY_ROW_KEYS = ("variant", "fusion", "experiment_name", "hydra")
+STUDY_ROW_KEYS = ("variant", "fusion", "experiment_name", "hydra", "model.pose_init")
 
 
 def depth_start_overrides(extra: Sequence[str]) -> tuple[list[str], list[str]]:
@@ -302,7 +304,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--depth-start", default="auto",
                         help="auto: the cached experiment=depth_pretrain checkpoint (trained if missing); "
                              "none: fresh depth nets; or a checkpoint path (default auto)")
+    parser.add_argument("--pose-start", action="store_true",
+                        help="start every pose net's trunks from the depth start's RGB pose net too "
+                             "(model.pose_init; the depth start's fusion=rgb pose net)")
     args = parser.parse_args(argv)
+    if args.pose_start and args.depth_start == "none":
+        parser.error("--pose-start starts the pose nets from the depth start: not with --depth-start none")
 
     name = args.name or ("fusion_study_quick" if args.quick else "fusion_study")
     stamp = dt.datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
@@ -331,7 +338,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     depth_init, depth_start = (None, None) if args.report_only else resolve_depth_start(
         args.depth_start, args.quick, extra)
-    commands = [train_command(sweep_dir, seed, args.quick, extra, depth_init, args.retry_failed) for seed in args.seeds]
+    commands = [train_command(sweep_dir, seed, args.quick, extra, depth_init, args.retry_failed, args.pose_start)
+                for seed in args.seeds]
     if args.report_only:
         if args.sweep_dir is None:
             parser.error("--report-only needs --sweep-dir")
@@ -362,6 +370,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "commit": commit,
         "date": stamp,
         "depth_start": depth_start,
+        "pose_start": args.pose_start or None,  # the pose trunks started from the depth start's rgb pose net
         "finished_jobs": [job.name for job in finished_jobs(sweep_dir)],
     }
     written = publish(sweep_dir, results_dir, provenance)

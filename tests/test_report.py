@@ -314,6 +314,10 @@ def test_run_study_command_and_publish(study_dir: Path, tmp_path: Path) -> None:
     # from the shared depth start, the depth net is held for the first steps
     started = run_study.train_command(tmp_path, 0, quick=False, extra=[], depth_init=tmp_path / "start.ckpt")
     assert f"model.depth_init={tmp_path / 'start.ckpt'}" in started and "model.depth_frozen_steps=200" in started
+    assert not any(arg.startswith("model.pose_init=") for arg in started)
+    posed = run_study.train_command(tmp_path, 0, quick=False, extra=[], depth_init=tmp_path / "start.ckpt",
+                                    pose_start=True)
+    assert f"model.pose_init={tmp_path / 'start.ckpt'}" in posed  # the depth start's rgb pose net
 
     results = tmp_path / "results" / "fusion_study"
     with pytest.raises(FileNotFoundError, match="report.md not found"):

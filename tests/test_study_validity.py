@@ -13,6 +13,7 @@ import torch
 
 from conftest import TINY_SIZE, compose_train, tiny_train_overrides
 from fusionvo.builders import build_system
+from fusionvo.checkpoint import EMA_KEY, load_pose_init
 from fusionvo.config_checks import ConfigError, validate_config
 from fusionvo.geometry import depth_to_disp, disp_to_depth
 from fusionvo.models import build_pose_net, exchange_summary, set_precision
@@ -173,6 +174,84 @@ def test_a_mismatched_depth_init_is_one_error_naming_the_key(tiny_dataset: Path,
         validate_config(missing)
 
 
+def _rgb_pose_checkpoint(path: Path, name: str = "rgb") -> dict[str, torch.Tensor]:
+    """A checkpoint file holding a trained-looking RGB pose net (random weights and BN statistics)."""
+    torch.manual_seed(3)
+    source = _net("rgb")
+    with torch.no_grad():
+        for key, value in source.state_dict().items():
+            if value.is_floating_point():
+                value.copy_(torch.rand_like(value) * 0.5 + 0.1 if "running_var" in key else torch.randn_like(value) * 0.05)
+    state = {f"pose_net.{k}": v.clone() for k, v in source.state_dict().items()}
+    torch.save({"state_dict": state, "fusionvo": {"pose_net": {"name": name}}}, path)
+    return source.eval()
+
+
+def _net(name: str):
+    return build_pose_net(name, height=TINY_SIZE[0], width=TINY_SIZE[1], antisymmetric=True)
+
+
+def test_pose_init_starts_every_variant_from_the_rgb_pose_net(tmp_path: Path) -> None:
+    """rgb starts as the checkpoint's net, early fusion computes it whatever the depth (zero depth filters),
+    the depth trunks read each disparity as grey, mlf's shared convs and both streams' BN are the start's."""
+    source = _rgb_pose_checkpoint(tmp_path / "start.ckpt")
+    conv1 = source.encoder.conv1.weight
+    rgb = [torch.rand(2, 3, *TINY_SIZE) for _ in range(2)]
+    disp = [torch.rand(2, 1, *TINY_SIZE) for _ in range(2)]
+    expected = source(rgb[0], rgb[1], None, None)
+    started = {}
+    nets = {}
+    for name in ("rgb", "depth", "early", "late", "middle", "mlf"):
+        nets[name] = _net(name)
+        started[name] = load_pose_init(nets[name], tmp_path / "start.ckpt")
+        nets[name].eval()
+    assert started == {"rgb": ["encoder", "regressor"], "depth": ["encoder", "regressor"],
+                       "early": ["encoder", "regressor"],
+                       "late": ["rgb_encoder", "depth_encoder", "rgb_regressor", "depth_regressor"],
+                       "middle": ["rgb_encoder", "depth_encoder"], "mlf": ["encoder", "regressor"]}
+    torch.testing.assert_close(nets["rgb"](rgb[0], rgb[1], None, None), expected, rtol=0, atol=0)
+    torch.testing.assert_close(nets["early"](rgb[0], rgb[1], disp[0], disp[1]), expected, rtol=1e-5, atol=1e-6)
+    early_conv1 = nets["early"].encoder.conv1.weight
+    assert torch.equal(early_conv1[:, :6], conv1) and not early_conv1[:, 6:].any()
+    summed = torch.cat([conv1[:, :3].sum(1, keepdim=True), conv1[:, 3:].sum(1, keepdim=True)], dim=1)
+    for trunk in (nets["depth"].encoder, nets["late"].depth_encoder, nets["middle"].depth_encoder):
+        torch.testing.assert_close(trunk.conv1.weight, summed, rtol=0, atol=0)
+        assert torch.equal(trunk.layer3[1].conv2.weight, source.encoder.layer3[1].conv2.weight)
+    assert torch.equal(nets["middle"].rgb_encoder.layer4[0].conv1.weight, source.encoder.layer4[0].conv1.weight)
+    mlf = nets["mlf"].encoder
+    assert torch.equal(mlf.conv1.weight, conv1)
+    for stream in range(2):
+        assert torch.equal(mlf.layer2[0].bn2[stream].weight, source.encoder.layer2[0].bn2.weight)
+        assert torch.equal(mlf.bn1[stream].running_var, source.encoder.bn1.running_var)
+    assert torch.equal(nets["mlf"].regressor.fc3.weight, source.regressor.fc3.weight)
+
+
+def test_pose_init_from_another_pose_net_or_no_file_is_one_error(tiny_dataset: Path, tmp_path: Path) -> None:
+    _rgb_pose_checkpoint(tmp_path / "mlf.ckpt", name="mlf")
+    with pytest.raises(ValueError, match=r"model.pose_init=.*mlf\.ckpt.*its pose net is 'mlf'; a pose start must be"):
+        load_pose_init(_net("late"), tmp_path / "mlf.ckpt")
+    torch.save({"state_dict": {"depth_net.x": torch.zeros(1)}}, tmp_path / "depth_only.ckpt")
+    with pytest.raises(ValueError, match=r"holds no 'pose_net\.encoder\.\*' weights"):
+        load_pose_init(_net("rgb"), tmp_path / "depth_only.ckpt")
+    missing = compose_train([*tiny_train_overrides(tiny_dataset), f"model.pose_init={tmp_path / 'none.ckpt'}"],
+                            run_dir=tmp_path / "run")
+    with pytest.raises(ConfigError, match="model.pose_init=.*no such checkpoint file"):
+        validate_config(missing)
+
+
+def test_pose_init_through_the_config_starts_the_pose_net(tiny_dataset: Path, tmp_path: Path) -> None:
+    ckpt = _one_step_checkpoint(tiny_dataset, tmp_path / "pretrain")
+    checkpoint = torch.load(ckpt, map_location="cpu", weights_only=False)
+    saved = {**checkpoint["state_dict"], **(checkpoint.get(EMA_KEY) or {}).get("average", {})}
+    overrides = [*tiny_train_overrides(tiny_dataset), "fusion=early", f"model.depth_init={ckpt}",
+                 f"model.pose_init={ckpt}"]
+    system = build_system(compose_train(overrides, run_dir=tmp_path / "run"))
+    for key, value in system.pose_net.encoder.state_dict().items():
+        if key != "conv1.weight":
+            torch.testing.assert_close(value, saved[f"pose_net.encoder.{key}"], rtol=0, atol=0)
+    assert torch.equal(system.pose_net.encoder.conv1.weight[:, :6], saved["pose_net.encoder.conv1.weight"])
+
+
 # --------------------------------------------------------------------------- ground-truth depth
 
 
@@ -296,6 +375,28 @@ def test_the_depth_start_is_cached_and_remade_when_its_config_changes(tmp_path: 
     retrained, record = ensure_depth_start(["trainer.max_steps=3"], cache_root=cache, root_dir=tmp_path,
                                            train=fake_train)
     assert retrained.parent == first.parent and retrained != first and record["reused"]
+
+
+def test_pose_init_off_leaves_the_job_hash_and_the_depth_start_fingerprint_as_before(tiny_dataset: Path,
+                                                                                      tmp_path: Path) -> None:
+    """The key came after the study was recorded: at null it must not change a job's config hash (the
+    recorded jobs are kept on resume) nor the depth start's fingerprint (the cached start is reused)."""
+    from omegaconf import open_dict
+
+    from fusionvo.study import compose_pretrain_config, depth_start_fingerprint
+    from fusionvo.utils.provenance import config_hash
+
+    cfg = compose_train(tiny_train_overrides(tiny_dataset), run_dir=tmp_path / "run")
+    pretrain = compose_pretrain_config([], tmp_path)
+    hashes = (config_hash(cfg), depth_start_fingerprint(pretrain))
+    for config in (cfg, pretrain):
+        assert config.model.pose_init is None
+        with open_dict(config):
+            del config.model["pose_init"]  # the config as it was before the key existed
+    assert (config_hash(cfg), depth_start_fingerprint(pretrain)) == hashes
+    with open_dict(cfg):
+        cfg.model.pose_init = str(tmp_path / "start.ckpt")
+    assert config_hash(cfg) != hashes[0]
 
 
 def test_depth_frozen_steps_keep_the_depth_start(tiny_dataset: Path, tmp_path: Path) -> None:

@@ -44,6 +44,10 @@ exchange_lr_scale: null
 # Start the depth net from this checkpoint's depth weights (a Lightning or fusionvo checkpoint,
 # e.g. the study's cached experiment=depth_pretrain run); null: a fresh depth net.
 depth_init: null
+# Start the pose net from this checkpoint's rgb pose net (e.g. the same depth start): every
+# ResNet trunk of the variant takes its encoder (conv1 spread over the trunk's frames), a regressor
+# of the same shape its weights; null: a fresh pose net.
+pose_init: null
 # No gradient into the depth net for this many first steps: from a depth start, the untrained pose
 # net's first poses would otherwise undo it.
 depth_frozen_steps: 0

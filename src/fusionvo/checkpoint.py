@@ -23,7 +23,7 @@ from typing import Any
 import torch
 import torch.nn as nn
 
-from fusionvo.models import POSE_NETS, DepthNet, PoseNet, build_pose_net, pose_net_kwargs
+from fusionvo.models import POSE_NETS, DepthNet, PoseNet, build_pose_net, pose_net_kwargs, start_from_rgb_pose
 
 META_KEY = "fusionvo"
 EMA_KEY = "fusionvo_ema"  # fusionvo.ema.WeightEMA state of a training checkpoint (the evaluated weights)
@@ -175,6 +175,25 @@ def load_model_checkpoint(
     return depth_net.eval(), pose_net.eval(), dict(meta)
 
 
+def _evaluated_weights(path: str | Path, key: str) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
+    """``(checkpoint, weights)`` of the file a start key (``model.depth_init`` …) names: the EMA average of
+    a full training checkpoint when it has one, else its ``state_dict``; errors name ``key=path``."""
+    where = f"{key}={str(path)!r}"
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"{where}: no such checkpoint file")
+    checkpoint = _read(Path(path), "cpu")
+    if not isinstance(checkpoint, dict) or not isinstance(checkpoint.get("state_dict"), Mapping):
+        raise ValueError(f"{where}: not a checkpoint with a 'state_dict' entry")
+    return checkpoint, {**checkpoint["state_dict"], **(checkpoint.get(EMA_KEY) or {}).get("average", {})}
+
+
+def _prefixed(state: Mapping[str, torch.Tensor], prefix: str, where: str, expected: str = "") -> dict[str, torch.Tensor]:
+    own = {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
+    if not own:
+        raise ValueError(f"{where}: the checkpoint holds no '{prefix}*' weights{expected}")
+    return own
+
+
 def load_depth_init(depth_net: nn.Module, path: str | Path) -> Path:
     """Start ``depth_net`` from the depth weights of a fusionvo or Lightning checkpoint (``model.depth_init``).
 
@@ -182,16 +201,25 @@ def load_depth_init(depth_net: nn.Module, path: str | Path) -> Path:
     else its ``state_dict``. Every ``depth_net.*`` key must match ``depth_net`` (one error naming the
     first missing, unexpected or mis-shaped key); the pose net's keys are ignored.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"model.depth_init={str(path)!r}: no such checkpoint file")
-    checkpoint = _read(path, "cpu")
-    if not isinstance(checkpoint, dict) or not isinstance(checkpoint.get("state_dict"), Mapping):
-        raise ValueError(f"model.depth_init={str(path)!r}: not a checkpoint with a 'state_dict' entry")
-    state = {**checkpoint["state_dict"], **(checkpoint.get(EMA_KEY) or {}).get("average", {})}
-    prefix = NET_PREFIXES[0]
-    own = {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
-    if not own:
-        raise ValueError(f"model.depth_init={str(path)!r}: the checkpoint holds no '{prefix}*' weights")
-    load_state_strict(depth_net, own, f"model.depth_init={str(path)!r}")
-    return path
+    where = f"model.depth_init={str(path)!r}"
+    _, state = _evaluated_weights(path, "model.depth_init")
+    load_state_strict(depth_net, _prefixed(state, NET_PREFIXES[0], where), where)
+    return Path(path)
+
+
+def load_pose_init(pose_net: PoseNet, path: str | Path) -> list[str]:
+    """Start ``pose_net``'s trunks (and regressors of the same shape) from the RGB pose net of a fusionvo or
+    Lightning checkpoint (``model.pose_init``; e.g. the study's depth start); return the started modules.
+
+    The evaluated weights are taken, as for :func:`load_depth_init`. The checkpoint's pose net must be an
+    ``rgb`` one (``pose_net.encoder.*`` and ``pose_net.regressor.*``); any other is one error naming it.
+    How each variant's trunks start: :func:`fusionvo.models.start_from_rgb_pose`.
+    """
+    where = f"model.pose_init={str(path)!r}"
+    checkpoint, state = _evaluated_weights(path, "model.pose_init")
+    name = ((checkpoint.get(META_KEY) or {}).get("pose_net") or {}).get("name")
+    if name is not None and name != "rgb":
+        raise ValueError(f"{where}: its pose net is {name!r}; a pose start must be an 'rgb' pose net")
+    encoder, regressor = (_prefixed(state, f"{NET_PREFIXES[1]}{part}.", where, " (an 'rgb' pose net expected)")
+                          for part in ("encoder", "regressor"))
+    return start_from_rgb_pose(pose_net, encoder, regressor, where)

@@ -102,6 +102,7 @@ def validate_config(cfg: DictConfig) -> None:
         raise ConfigError("fusion.depth_source=ground_truth feeds the pose net the true depth: set "
                           "data.train_depth=true too (the data needs depth/ maps)")
     _check_file("model.depth_init", cfg.model.get("depth_init"))
+    _check_file("model.pose_init", cfg.model.get("pose_init"))
     _check_file("ckpt_path", cfg.get("ckpt_path"))
     if not cfg.get("train", True) and cfg.get("ckpt_path") is None:
         raise ConfigError("train=false needs ckpt_path=<checkpoint to test>")

@@ -46,6 +46,7 @@ class RunRecord:
     checkpoint: str | None = None  # the checkpoint the test stage used
     depth_source: str | None = None
     depth_init: str | None = None
+    pose_init: str | None = None  # the checkpoint whose RGB pose net started the pose net
     exchange: dict[str, Any] | None = None
     test_depth: dict[str, Any] | None = None
     test_conditions: dict[str, Any] | None = None

@@ -20,7 +20,7 @@ import lightning.pytorch as pl
 import torch
 from torch import nn
 
-from fusionvo.checkpoint import EMA_KEY, load_depth_init, nets_meta
+from fusionvo.checkpoint import EMA_KEY, load_depth_init, load_pose_init, nets_meta
 from fusionvo.evaluation_steps import ODOMETRY_KEYS, EvaluationSteps
 from fusionvo.geometry import pose_vec_to_mat
 from fusionvo.inference import infer_pairs, true_disparity
@@ -53,6 +53,8 @@ class FusionVOSystem(EvaluationSteps, pl.LightningModule):
         depth_source: ``predicted`` (the depth net's disparity) or ``ground_truth`` (the data's true
             depth as the same disparity; needs ``data.train_depth=true``): what the depth stream gets.
         depth_init: a checkpoint whose depth-net weights start the depth net (the study's shared start).
+        pose_init: a checkpoint whose RGB pose net starts the pose net's trunks (and a regressor of the same
+            shape): :func:`fusionvo.checkpoint.load_pose_init`; e.g. the depth start, whose pose net is ``rgb``.
         depth_frozen_steps: no gradient into the depth net for this many first steps: from a depth start
             the untrained pose net's first poses otherwise undo it (val abs_rel 0.158 -> 0.57 in 139 steps).
         ema_decay: validate, select and test an EMA of the weights with this decay
@@ -71,7 +73,7 @@ class FusionVOSystem(EvaluationSteps, pl.LightningModule):
         self, depth_net: nn.Module, pose_net: nn.Module, loss: SelfSupervisedLoss, optimizer: OptimizerFactory,
         scheduler: SchedulerFactory | None = None, scheduler_interval: str = "epoch", detach_pose_disp: bool = False,
         pose_lr_scale: float = 1.0, exchange_lr_scale: float | None = None, depth_source: str = "predicted",
-        depth_init: str | Path | None = None, depth_frozen_steps: int = 0, compile: bool | Sequence[str] = False,
+        depth_init: str | Path | None = None, pose_init: str | Path | None = None, depth_frozen_steps: int = 0, compile: bool | Sequence[str] = False,
         channels_last: bool = True, ema_decay: float | None = None, select_on: str = "t_rel", fusion: str = "mlf",
         checkpoint_meta: dict[str, Any] | None = None, min_depth: float = 0.1, max_depth: float = 100.0,
         alignment: str = "7dof", force_nan_steps: Sequence[int] = (),
@@ -88,6 +90,8 @@ class FusionVOSystem(EvaluationSteps, pl.LightningModule):
         compile_targets = _compile_targets(compile)
         if depth_init is not None:
             load_depth_init(depth_net, depth_init)
+        if pose_init is not None:
+            load_pose_init(pose_net, pose_init)
         self.save_hyperparameters(ignore=["depth_net", "pose_net", "loss", "optimizer", "scheduler"])
         if channels_last:  # in place: the Parameter objects stay, so optimisers and checkpoints are unaffected
             depth_net.to(memory_format=torch.channels_last)

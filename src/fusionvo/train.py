@@ -69,7 +69,7 @@ def train(cfg: DictConfig) -> RunRecord:
     record = RunRecord.of_config(
         cfg, val_is_test=bool(getattr(datamodule, "val_is_test", False)), train_seconds=0.0,
         checkpoint=cfg.get("ckpt_path"), depth_source=str(cfg.fusion.get("depth_source", "predicted")),
-        depth_init=cfg.model.get("depth_init"),
+        depth_init=cfg.model.get("depth_init"), pose_init=cfg.model.get("pose_init"),
     )
     if cfg.get("train", True):
         started = time.perf_counter()

@@ -15,6 +15,7 @@ from fusionvo.models.pose import (
     RgbPose,
     build_pose_net,
     pose_net_kwargs,
+    start_from_rgb_pose,
 )
 from fusionvo.models.precision import module_precision, set_precision, tune_cpu_allocator
 from fusionvo.models.resnet import (
@@ -50,5 +51,6 @@ __all__ = [
     "module_precision",
     "pose_net_kwargs",
     "set_precision",
+    "start_from_rgb_pose",
     "tune_cpu_allocator",
 ]

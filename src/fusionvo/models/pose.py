@@ -12,6 +12,7 @@ output is multiplied by ``output_scale``.
 from __future__ import annotations
 
 import inspect
+from collections.abc import Mapping
 from pathlib import Path
 from typing import ClassVar
 
@@ -21,7 +22,14 @@ import torch.nn.functional as F
 
 from fusionvo.geometry import invert_transform, mat_to_pose_vec, pose_vec_to_mat
 from fusionvo.models.recording import RecordsInitKwargs
-from fusionvo.models.resnet import FEATURE_CHANNELS, STREAM_LABELS, ExchangeCount, ExchangeSpec, ResNetTrunk
+from fusionvo.models.resnet import (
+    FEATURE_CHANNELS,
+    STREAM_LABELS,
+    ExchangeCount,
+    ExchangeSpec,
+    ResNetTrunk,
+    load_trunk_state,
+)
 
 ROTATIONS = ("axisangle", "euler")
 DEPTH_CHANNELS = (1, 3)
@@ -402,6 +410,35 @@ class MultiLayerFusionPose(PoseNet):
     def exchange_gammas(self) -> dict[str, torch.Tensor]:
         return {f"{name}.bn2": bn.scales().detach().float().cpu().clone()
                 for name, _, bn in self.encoder.exchange_modules()}
+
+
+def start_from_rgb_pose(
+    net: PoseNet, encoder: Mapping[str, torch.Tensor], regressor: Mapping[str, torch.Tensor], where: str,
+) -> list[str]:
+    """Start every trunk of ``net`` from a trained RGB pose net's encoder, every regressor of its shape
+    from its regressor; return the names of the started modules.
+
+    Args:
+        net: any of the six pose nets. encoder: an :class:`RgbPose` encoder's state dict (first conv
+            ``(64, 6, 7, 7)``). regressor: its :class:`PoseRegressor` state dict. where: names the source
+            in errors.
+
+    The first conv goes to each trunk's first two frames (a disparity frame gets the filters summed over
+    RGB) and further frames get zeros (:func:`load_trunk_state`): the RGB stream of late / middle, the
+    shared convs of mlf and early fusion's RGB half start as the RGB net; a regressor whose input differs
+    (middle's, after its embeddings) stays fresh.
+    """
+    started = []
+    for name, module in net.named_modules():
+        if isinstance(module, ResNetTrunk):
+            load_trunk_state(module, encoder, where, imagenet=False)
+            started.append(name)
+        elif isinstance(module, PoseRegressor) and all(
+                key in regressor and regressor[key].shape == value.shape
+                for key, value in module.state_dict().items()):
+            module.load_state_dict(regressor, strict=True)
+            started.append(name)
+    return started
 
 
 POSE_NETS: dict[str, type[PoseNet]] = {

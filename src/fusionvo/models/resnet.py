@@ -13,7 +13,7 @@ Parameter names follow torchvision's ``resnet18`` (``conv1``, ``bn1``, ``layer1.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -329,7 +329,7 @@ def torchvision_key(trunk: nn.Module, key: str) -> str:
     return key
 
 
-def _adapt_first_conv(weight: torch.Tensor, frame_channels: Sequence[int], path: Path) -> torch.Tensor:
+def _adapt_first_conv(weight: torch.Tensor, frame_channels: Sequence[int], path: Path | str) -> torch.Tensor:
     """ImageNet ``(64, 3, 7, 7)`` first-conv weights for a stack of frames, Monodepth2-style.
 
     Each 3-channel frame gets the RGB filters, each 1-channel frame their sum over RGB (a grey image then
@@ -350,13 +350,80 @@ def _adapt_first_conv(weight: torch.Tensor, frame_channels: Sequence[int], path:
     return torch.cat(parts, dim=1) / len(frame_channels)
 
 
+def _first_conv_from_frames(weight: torch.Tensor, frame_channels: Sequence[int], where: str) -> torch.Tensor:
+    """A trained trunk's first-conv weights ``(64, 3·F, 7, 7)`` over ``F`` RGB frames, for another stack.
+
+    The first ``F`` frames of ``frame_channels`` get the trained filters in order (a 1-channel frame their
+    sum over RGB); any further frames get zero filters. So an RGB-pair start gives an RGB-D early-fusion
+    trunk that computes, at first, what the start computes, and a disparity-pair trunk that reads each
+    disparity as a grey image.
+    """
+    sources = weight.shape[1] // 3
+    if len(frame_channels) < sources:
+        raise ValueError(f"{where}: the start's first conv takes {sources} RGB frames, this trunk only "
+                         f"{len(frame_channels)} ({tuple(frame_channels)})")
+    parts = []
+    for index, channels in enumerate(frame_channels):
+        if index >= sources:
+            parts.append(weight.new_zeros(weight.shape[0], channels, *weight.shape[2:]))
+            continue
+        filters = weight[:, 3 * index:3 * index + 3]
+        if channels == 3:
+            parts.append(filters)
+        elif channels == 1:
+            parts.append(filters.sum(dim=1, keepdim=True))
+        else:
+            raise ValueError(f"{where}: cannot start a first conv for a {channels}-channel frame; frames must "
+                             "have 1 or 3 channels")
+    return torch.cat(parts, dim=1)
+
+
+def load_trunk_state(trunk: ResNetTrunk, state: Mapping[str, torch.Tensor], where: str, imagenet: bool) -> None:
+    """Initialise ``trunk`` from a single-stream trunk's state dict (torchvision ``resnet18`` names).
+
+    Per-stream batch norms all receive the single batch norm; ``fc.*`` is ignored; a missing
+    ``num_batches_tracked`` leaves the counter at 0. The first conv: ``imagenet`` weights ``(64, 3, 7, 7)``
+    are replicated over the trunk's frames (:func:`_adapt_first_conv`); a trained trunk's ``(64, 3·F, 7, 7)``
+    go to its first ``F`` frames (:func:`_first_conv_from_frames`). Any other unknown, missing or
+    mis-shaped key raises ``ValueError`` naming the key and ``where``.
+    """
+    own = trunk.state_dict()
+    wanted = {key: torchvision_key(trunk, key) for key in own}
+    known = set(wanted.values()) | {"fc.weight", "fc.bias"}
+    for key in state:
+        if key not in known:
+            raise ValueError(f"{where}: unexpected key {key!r} for a torchvision resnet18 state dict")
+    loaded = {}
+    for key, source in wanted.items():
+        if source not in state:
+            if source.endswith("num_batches_tracked"):
+                loaded[key] = own[key]
+                continue
+            raise ValueError(f"{where}: missing key {source!r} (torchvision resnet18 layout expected)")
+        value = state[source]
+        if key == "conv1.weight":
+            if imagenet and tuple(value.shape) != (64, 3, 7, 7):
+                raise ValueError(
+                    f"{where}: key 'conv1.weight' has shape {tuple(value.shape)}, expected (64, 3, 7, 7)"
+                )
+            if not imagenet and (value.dim() != 4 or value.shape[1] % 3):
+                raise ValueError(f"{where}: key 'conv1.weight' has shape {tuple(value.shape)}, expected "
+                                 "(64, 3·F, 7, 7) for F RGB frames")
+            value = (_adapt_first_conv(value, trunk.frame_channels, where) if imagenet
+                     else _first_conv_from_frames(value, trunk.frame_channels, where))
+        if value.shape != own[key].shape:
+            raise ValueError(
+                f"{where}: key {source!r} has shape {tuple(value.shape)}, expected {tuple(own[key].shape)}"
+            )
+        loaded[key] = value
+    trunk.load_state_dict(loaded, strict=True)
+
+
 def load_torchvision_resnet18(trunk: ResNetTrunk, path: str | Path) -> None:
     """Initialise ``trunk`` from a torchvision ``resnet18`` state dict at a local ``path`` (no download).
 
-    Per-stream batch norms all receive the ImageNet batch norm; the first conv is replicated over the
-    trunk's frames (:func:`_adapt_first_conv`); ``fc.*`` is ignored; a missing ``num_batches_tracked``
-    (old torchvision files) leaves the counter at 0. Any other unknown, missing or mis-shaped key
-    raises ``ValueError`` naming the key and the file.
+    The ImageNet layout of :func:`load_trunk_state`: the first conv is replicated over the trunk's frames
+    (:func:`_adapt_first_conv`); errors name the key and the file.
     """
     path = Path(path)
     if not path.is_file():
@@ -368,29 +435,4 @@ def load_torchvision_resnet18(trunk: ResNetTrunk, path: str | Path) -> None:
         state = state["state_dict"]
     if not isinstance(state, dict):
         raise ValueError(f"{path}: expected a torchvision resnet18 state dict, got {type(state).__name__}")
-    own = trunk.state_dict()
-    wanted = {key: torchvision_key(trunk, key) for key in own}
-    known = set(wanted.values()) | {"fc.weight", "fc.bias"}
-    for key in state:
-        if key not in known:
-            raise ValueError(f"{path}: unexpected key {key!r} for a torchvision resnet18 state dict")
-    loaded = {}
-    for key, source in wanted.items():
-        if source not in state:
-            if source.endswith("num_batches_tracked"):
-                loaded[key] = own[key]
-                continue
-            raise ValueError(f"{path}: missing key {source!r} (torchvision resnet18 layout expected)")
-        value = state[source]
-        if key == "conv1.weight":
-            if tuple(value.shape) != (64, 3, 7, 7):
-                raise ValueError(
-                    f"{path}: key 'conv1.weight' has shape {tuple(value.shape)}, expected (64, 3, 7, 7)"
-                )
-            value = _adapt_first_conv(value, trunk.frame_channels, path)
-        if value.shape != own[key].shape:
-            raise ValueError(
-                f"{path}: key {source!r} has shape {tuple(value.shape)}, expected {tuple(own[key].shape)}"
-            )
-        loaded[key] = value
-    trunk.load_state_dict(loaded, strict=True)
+    load_trunk_state(trunk, state, str(path), imagenet=True)

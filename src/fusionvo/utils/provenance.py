@@ -28,6 +28,9 @@ RESULT_NEUTRAL_KEYS: tuple[str, ...] = (
 )
 # ... plus where or how a run is kept: a resumed study may change them
 CONFIG_HASH_IGNORED: tuple[str, ...] = ("paths", "skip_completed", "skip_failed", "logger", *RESULT_NEUTRAL_KEYS)
+# Options added after runs were recorded, left out of the hashes while at their off value: a run that does
+# not use one learns what it learned before, so its recorded jobs and the cached depth start stay valid.
+INERT_WHEN_OFF: dict[str, Any] = {"model.pose_init": None}
 _SOURCE = Path(__file__).resolve().parents[1]
 
 
@@ -89,14 +92,15 @@ def _without_prefix(node: Any, prefix: str, marker: str = "<run_dir>") -> Any:
 
 
 def drop_keys(content: dict[str, Any], dotted_keys: tuple[str, ...]) -> dict[str, Any]:
-    """``content`` (a plain nested dict, changed in place) without the ``dotted_keys`` it has."""
-    for dotted in dotted_keys:
+    """``content`` (a plain nested dict, changed in place) without the ``dotted_keys`` it has, nor the
+    :data:`INERT_WHEN_OFF` keys at their off value."""
+    for dotted in (*dotted_keys, *INERT_WHEN_OFF):
         *parents, last = dotted.split(".")
         node: Any = content
         for key in parents:
             node = node.get(key) if isinstance(node, dict) else None
-        if isinstance(node, dict):
-            node.pop(last, None)
+        if isinstance(node, dict) and last in node and (dotted in dotted_keys or node[last] == INERT_WHEN_OFF[dotted]):
+            node.pop(last)
     return content
 
 
