@@ -333,8 +333,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"[study] {len(restored)} finished job(s) restored from {jobs_dir}", flush=True)
     commit = git_commit()  # before training: a long study may outlive the checkout's HEAD
     if args.dry_run:
+        # The start's path is known only once it is cached or trained: shown as a placeholder.
+        start = {"none": None, "auto": Path("<depth start>")}.get(args.depth_start, Path(args.depth_start))
         for seed in args.seeds:
-            print(" ".join(train_command(sweep_dir, seed, args.quick, extra, retry_failed=args.retry_failed)))
+            print(" ".join(train_command(sweep_dir, seed, args.quick, extra, start, args.retry_failed,
+                                         args.pose_start)))
         return 0
     depth_init, depth_start = (None, None) if args.report_only else resolve_depth_start(
         args.depth_start, args.quick, extra)

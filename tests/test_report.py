@@ -299,7 +299,7 @@ def test_report_on_a_real_tiny_multirun(tiny_multirun: Path, tmp_path: Path) -> 
     assert markdown.count("| failed: ") == sum(m["status"] != "ok" for m in jobs.values())
 
 
-def test_run_study_command_and_publish(study_dir: Path, tmp_path: Path) -> None:
+def test_run_study_command_and_publish(study_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     run_study = load_experiment_script("run_study")
     command = run_study.train_command(tmp_path / "sweep", 2, quick=True, extra=["trainer=gpu"])
     assert command[1:6] == ["-m", "fusionvo.train", "-m", "experiment=fusion_study", f"hydra.sweep.dir={tmp_path / 'sweep'}"]
@@ -318,6 +318,16 @@ def test_run_study_command_and_publish(study_dir: Path, tmp_path: Path) -> None:
     posed = run_study.train_command(tmp_path, 0, quick=False, extra=[], depth_init=tmp_path / "start.ckpt",
                                     pose_start=True)
     assert f"model.pose_init={tmp_path / 'start.ckpt'}" in posed  # the depth start's rgb pose net
+
+    def dry_run(*args: str) -> str:
+        capsys.readouterr()
+        assert run_study.main(["--dry-run", "--name", "dry", "--sweep-dir", str(tmp_path / "dry"), *args]) == 0
+        return capsys.readouterr().out
+    # the printed command is the one the study runs, start included (its path is known only later)
+    assert "model.depth_init=<depth start> model.depth_frozen_steps=200 model.pose_init=<depth start>" in dry_run(
+        "--pose-start", "--", "variant=rgb")
+    assert "model.depth_init" not in dry_run("--depth-start", "none")
+    assert f"model.depth_init={tmp_path / 'own.ckpt'}" in dry_run("--depth-start", str(tmp_path / "own.ckpt"))
 
     results = tmp_path / "results" / "fusion_study"
     with pytest.raises(FileNotFoundError, match="report.md not found"):
