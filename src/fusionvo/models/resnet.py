@@ -336,18 +336,19 @@ def _adapt_first_conv(weight: torch.Tensor, frame_channels: Sequence[int], path:
     responds like an RGB image of equal channels), and the result is divided by the number of frames so
     that activations keep their ImageNet scale.
     """
-    parts = []
-    for channels in frame_channels:
-        if channels == 3:
-            parts.append(weight)
-        elif channels == 1:
-            parts.append(weight.sum(dim=1, keepdim=True))
-        else:
-            raise ValueError(
-                f"{path}: cannot initialise a first conv for a {channels}-channel frame from ImageNet "
-                "weights; frames must have 1 or 3 channels"
-            )
+    parts = [_frame_filters(weight, channels, path) for channels in frame_channels]
     return torch.cat(parts, dim=1) / len(frame_channels)
+
+
+def _frame_filters(rgb_filters: torch.Tensor, channels: int, where: Path | str) -> torch.Tensor:
+    """RGB first-conv filters ``(64, 3, 7, 7)`` for one input frame: as they are for a 3-channel frame,
+    summed over RGB ``(64, 1, 7, 7)`` for a 1-channel one (a grey image responds like its RGB equal)."""
+    if channels == 3:
+        return rgb_filters
+    if channels == 1:
+        return rgb_filters.sum(dim=1, keepdim=True)
+    raise ValueError(f"{where}: cannot start a first conv for a {channels}-channel frame; frames must have "
+                     "1 or 3 channels")
 
 
 def _first_conv_from_frames(weight: torch.Tensor, frame_channels: Sequence[int], where: str) -> torch.Tensor:
@@ -362,19 +363,9 @@ def _first_conv_from_frames(weight: torch.Tensor, frame_channels: Sequence[int],
     if len(frame_channels) < sources:
         raise ValueError(f"{where}: the start's first conv takes {sources} RGB frames, this trunk only "
                          f"{len(frame_channels)} ({tuple(frame_channels)})")
-    parts = []
-    for index, channels in enumerate(frame_channels):
-        if index >= sources:
-            parts.append(weight.new_zeros(weight.shape[0], channels, *weight.shape[2:]))
-            continue
-        filters = weight[:, 3 * index:3 * index + 3]
-        if channels == 3:
-            parts.append(filters)
-        elif channels == 1:
-            parts.append(filters.sum(dim=1, keepdim=True))
-        else:
-            raise ValueError(f"{where}: cannot start a first conv for a {channels}-channel frame; frames must "
-                             "have 1 or 3 channels")
+    parts = [_frame_filters(weight[:, 3 * index:3 * index + 3], channels, where) if index < sources
+             else weight.new_zeros(weight.shape[0], channels, *weight.shape[2:])
+             for index, channels in enumerate(frame_channels)]
     return torch.cat(parts, dim=1)
 
 
