@@ -220,6 +220,22 @@ def test_swept_keys_become_row_labels(tmp_path: Path) -> None:
     assert "±" not in to_markdown(table)
 
 
+def test_a_swept_checkpoint_path_is_labelled_by_its_file_name(tmp_path: Path) -> None:
+    data_root = tmp_path / "data"
+    test = {"09": {"ate_rmse": 10.0, "t_rel": 5.0, "r_rel": 1.0}}
+    start = "/checkouts/a/data/depth_start/cd4e/depth_start_160fc7a9fcd0.ckpt"
+    sweep = tmp_path / "pose_start"
+    make_job(sweep, 0, "rgb", 0, data_root, test=test)
+    make_job(sweep, 1, "rgb", 0, data_root, test=test, extra_overrides=[f"model.pose_init={start}"])
+    labels = [row.label for row in build_table(collect_runs(sweep)).rows if row.kind == "variant"]
+    assert labels == ["rgb", "rgb (model.pose_init=depth_start_160fc7a9fcd0.ckpt)"]
+    # two starts of one file name in different folders: the file name would not tell them apart
+    other = "/checkouts/b/data/depth_start/9f00/depth_start_160fc7a9fcd0.ckpt"
+    make_job(sweep, 2, "rgb", 0, data_root, test=test, extra_overrides=[f"model.pose_init={other}"])
+    labels = [row.label for row in build_table(collect_runs(sweep)).rows if row.kind == "variant"]
+    assert labels == ["rgb", f"rgb (model.pose_init={start})", f"rgb (model.pose_init={other})"]
+
+
 def test_bad_inputs_give_clear_errors(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError, match="does_not_exist"):
         collect_runs(tmp_path / "does_not_exist")

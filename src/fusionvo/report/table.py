@@ -110,8 +110,20 @@ def _fusion_rank(fusion: str) -> tuple[int, str]:
     return (PAPER_ORDER.index(fusion), "") if fusion in PAPER_ORDER else (len(PAPER_ORDER), fusion)
 
 
-def _label(fusion: str, params: dict[str, str]) -> str:
-    extra = ", ".join(f"{k}={v}" for k, v in params.items() if v is not None)
+def _short_paths(runs: Sequence[JobRun], swept: Sequence[str]) -> dict[str, str]:
+    """Swept path values (a checkpoint of ``model.pose_init``, ...) by file name, where that names one path."""
+    short: dict[str, str] = {}
+    for key in swept:
+        paths = {run.overrides[key] for run in runs if "/" in (run.overrides.get(key) or "")}
+        names = {path: path.rsplit("/", 1)[-1] for path in paths}
+        if len(set(names.values())) == len(names):
+            short.update(names)
+    return short
+
+
+def _label(fusion: str, params: dict[str, str], short: dict[str, str] | None = None) -> str:
+    short = short or {}
+    extra = ", ".join(f"{k}={short.get(v, v)}" for k, v in params.items() if v is not None)
     return f"{fusion} ({extra})" if extra else fusion
 
 
@@ -173,6 +185,7 @@ def build_table(runs: Sequence[JobRun]) -> ReportTable:
     columns += [Column(AVERAGE, m) for m, _ in AVERAGE_ONLY_METRICS]
     columns += [Column(RUN, m) for m, _ in RUN_METRICS if any(m in r.run_values for r in ok_runs)]
     swept = _swept_keys(runs)
+    short = _short_paths(runs, swept)
     notes: list[str] = []
 
     groups: dict[tuple[str, tuple], list[JobRun]] = {}
@@ -189,10 +202,10 @@ def build_table(runs: Sequence[JobRun]) -> ReportTable:
         params_dict = {k: v for k, v in params if v is not None}
         seeds = [r.seed for r in members]
         if len(set(seeds)) < len(seeds):
-            notes.append(f"{_label(fusion, params_dict)}: several jobs share a seed ({seeds}); all are pooled")
+            notes.append(f"{_label(fusion, params_dict, short)}: several jobs share a seed ({seeds}); all are pooled")
         rows.append(
             Row(
-                label=_label(fusion, params_dict),
+                label=_label(fusion, params_dict, short),
                 kind="variant",
                 fusion=fusion,
                 params=params_dict,
@@ -243,7 +256,7 @@ def build_table(runs: Sequence[JobRun]) -> ReportTable:
             params_dict["seed"] = str(run.seed)
         rows.append(
             Row(
-                label=f"{_label(run.fusion, params_dict)} [job {run.job}]",
+                label=f"{_label(run.fusion, params_dict, short)} [job {run.job}]",
                 kind="failed",
                 fusion=run.fusion,
                 params=params_dict,
