@@ -137,6 +137,30 @@ def test_rgb_normalisation_option_changes_the_input():
     torch.testing.assert_close(net.rgb_pair(rgb_t, rgb_s), (torch.cat([rgb_t, rgb_s], 1) - 0.45) / 0.225)
 
 
+def test_per_pair_normalisation_gives_a_darkened_pair_the_same_pose():
+    net = _calibrate(build_pose_net("rgb", height=H, width=W, normalize_rgb="per_pair", antisymmetric=True),
+                     lambda n, step: n(*_frames(seed=step)[:2])).eval()
+    rgb_t, rgb_s, *_ = _frames()
+    pair = net.rgb_pair(rgb_t, rgb_s)
+    # each sample's pair: zero mean and unit std over both frames (shared, so the frames keep their
+    # relative brightness)
+    torch.testing.assert_close(pair.mean(dim=(1, 2, 3)), torch.zeros(2), atol=1e-5, rtol=0)
+    torch.testing.assert_close(pair.std(dim=(1, 2, 3)), torch.ones(2), atol=1e-5, rtol=0)
+    assert not torch.allclose(pair[:, :3].mean(dim=(1, 2, 3)), pair[:, 3:].mean(dim=(1, 2, 3)) + 1.0)
+    dark = 0.04  # the synthetic set's low-light sections: 2.5-7 % of the light
+    with torch.no_grad():
+        lit, dimmed = net(rgb_t, rgb_s), net(dark * rgb_t, dark * rgb_s)
+        torch.testing.assert_close(dimmed, lit, atol=1e-5, rtol=1e-4)
+        torch.testing.assert_close(net(rgb_s, rgb_t), -lit, atol=1e-6, rtol=1e-5)
+        fixed = build_pose_net("rgb", height=H, width=W, antisymmetric=True).eval()
+        fixed.load_state_dict(net.state_dict())
+        # the fixed (x - 0.45) / 0.225 does not: its pose changes with the light
+        change = (fixed(dark * rgb_t, dark * rgb_s) - fixed(rgb_t, rgb_s)).norm()
+        assert change > 0.1 * fixed(rgb_t, rgb_s).norm()
+    with pytest.raises(ValueError, match="normalize_rgb must be one of .*got 'per_image'"):
+        build_pose_net("rgb", height=H, width=W, normalize_rgb="per_image")
+
+
 @pytest.mark.parametrize("channels", [1, 3])
 def test_depth_pair_replicates_each_frame(channels):
     net = build_pose_net("depth", height=H, width=W, depth_channels=channels)

@@ -14,5 +14,5 @@ pose_net:
   output_scale: 0.01
   depth_channels: 1
   pretrained: null         # local torchvision resnet18 .pth, never downloaded
-  normalize_rgb: true      # (x - 0.45) / 0.225; the authors feed [0, 1]
+  normalize_rgb: true      # (x - 0.45) / 0.225; false: [0, 1] as the authors; per_pair: each pair by its own mean/std
   antisymmetric: false     # true: (f(a,b) - f(b,a))/2, swapping the frames negates the pose

@@ -35,6 +35,9 @@ ROTATIONS = ("axisangle", "euler")
 DEPTH_CHANNELS = (1, 3)
 EXCHANGE_CHOICES = ("paper", "release", "all", "none")
 RGB_MEAN, RGB_STD = 0.45, 0.225
+RGB_NORMALISATIONS = (True, False, "per_pair")
+# per_pair: the floor under a pair's std, so a black pair is not divided by zero (8-bit noise is ~1e-3)
+PAIR_STD_FLOOR = 1e-3
 HIDDEN = 512
 
 
@@ -53,6 +56,16 @@ class PoseRegressor(nn.Module):
         return self.fc3(x)
 
 
+def standardise_pair(first: torch.Tensor, second: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Both ``(B, 3, H, W)`` frames minus the pair's mean, over the pair's std (per sample, fp32 statistics).
+
+    A pair taken with a gain ``g`` on the light gives the same output (up to :data:`PAIR_STD_FLOOR`).
+    """
+    std, mean = torch.std_mean(torch.cat((first, second), 1).float(), dim=(1, 2, 3), keepdim=True)
+    scale = std.clamp_min(PAIR_STD_FLOOR)
+    return ((first - mean) / scale).to(first.dtype), ((second - mean) / scale).to(second.dtype)
+
+
 class PoseNet(RecordsInitKwargs, nn.Module):
     """Base of the pose nets: input checks, pair stacking, output scale, precision handling.
 
@@ -64,7 +77,10 @@ class PoseNet(RecordsInitKwargs, nn.Module):
         depth_channels: channels per disparity frame fed to the encoder: 1, or 3 (replicated as the
             authors do).
         pretrained: local path of a torchvision ``resnet18`` state dict for the encoder(s), or ``None``.
-        normalize_rgb: feed RGB as ``(x - 0.45) / 0.225`` (``False``: raw ``[0, 1]`` as the authors' release).
+        normalize_rgb: feed RGB as ``(x - 0.45) / 0.225`` (``False``: raw ``[0, 1]`` as the authors' release;
+            ``"per_pair"``: each pair standardised by its own mean and std over both frames, so a pair
+            under a tenth of the light gives the net the same input; both frames share the statistics,
+            which keeps the antisymmetric output antisymmetric).
         temporal_order: the net was trained on time-ordered pairs ``[I_prev, I_cur]`` with output
             ``T_prev→cur`` (Monodepth2 / the authors' release); then a call with ``source_is_previous=True``
             stacks ``[source, target]`` and inverts the result, so the output is still ``T_target→source``.
@@ -87,7 +103,7 @@ class PoseNet(RecordsInitKwargs, nn.Module):
         output_scale: float = 0.01,
         depth_channels: int = 1,
         pretrained: str | Path | None = None,
-        normalize_rgb: bool = True,
+        normalize_rgb: bool | str = True,
         temporal_order: bool = False,
         antisymmetric: bool = False,
     ) -> None:
@@ -101,6 +117,8 @@ class PoseNet(RecordsInitKwargs, nn.Module):
             raise ValueError(f"depth_channels must be one of {DEPTH_CHANNELS}, got {depth_channels!r}")
         if not output_scale > 0:
             raise ValueError(f"output_scale must be > 0, got {output_scale!r}")
+        if not (isinstance(normalize_rgb, bool) or normalize_rgb == "per_pair"):
+            raise ValueError(f"normalize_rgb must be one of {RGB_NORMALISATIONS}, got {normalize_rgb!r}")
         self.height, self.width = height, width
         self.rotation = rotation
         self.output_scale = float(output_scale)
@@ -133,9 +151,11 @@ class PoseNet(RecordsInitKwargs, nn.Module):
         return torch.empty(shape, dtype=weight.dtype, device=like.device, memory_format=layout)
 
     def rgb_pair(self, first: torch.Tensor, second: torch.Tensor) -> torch.Tensor:
-        """``(B, 3, H, W)`` ×2 → ``(B, 6, H, W)``, normalised if ``normalize_rgb``."""
+        """``(B, 3, H, W)`` ×2 → ``(B, 6, H, W)``, normalised as ``normalize_rgb`` says."""
         pair = self._pair_buffer(first, 6)  # filled in place: no concatenate-then-convert copies
-        if self.normalize_rgb:
+        if self.normalize_rgb == "per_pair":
+            first, second = standardise_pair(first, second)
+        elif self.normalize_rgb:
             first, second = (first - RGB_MEAN) / RGB_STD, (second - RGB_MEAN) / RGB_STD
         pair[:, :3] = first
         pair[:, 3:] = second
