@@ -229,17 +229,13 @@ def finished_jobs(sweep_dir: Path) -> list[Path]:
     return sorted(p for p in sweep_dir.glob("*") if p.is_dir() and _finished(p))  # none before the sweep exists
 
 
-def jobs_depth_start(sweep_dir: Path) -> dict | None:
-    """The ``model.depth_init`` checkpoints the finished jobs of ``sweep_dir`` name (None: fresh depth nets)."""
-    starts = {json.loads((job / "metrics.json").read_text()).get("depth_init") for job in finished_jobs(sweep_dir)}
-    named = sorted(s for s in starts if s)
-    return {"source": "the jobs' model.depth_init", "checkpoints": named} if named else None
-
-
-def jobs_seeds(sweep_dir: Path) -> list[int]:
-    """The seeds of the finished jobs of ``sweep_dir`` (what a ``--report-only`` study holds)."""
-    seeds = {json.loads((job / "metrics.json").read_text()).get("seed") for job in finished_jobs(sweep_dir)}
-    return sorted(s for s in seeds if isinstance(s, int))
+def jobs_starts_and_seeds(sweep_dir: Path) -> tuple[dict | None, list[int]]:
+    """What the finished jobs of ``sweep_dir`` hold (a ``--report-only`` study): the ``model.depth_init``
+    checkpoints they name (None: fresh depth nets) and their seeds."""
+    records = [json.loads((job / "metrics.json").read_text()) for job in finished_jobs(sweep_dir)]
+    named = sorted({r.get("depth_init") for r in records if r.get("depth_init")})
+    seeds = sorted({r.get("seed") for r in records if isinstance(r.get("seed"), int)})
+    return ({"source": "the jobs' model.depth_init", "checkpoints": named} if named else None), seeds
 
 
 def latest_sweep(name: str) -> Path | None:
@@ -362,8 +358,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     make_report(sweep_dir)
     seeds = args.seeds
     if args.report_only:  # nothing resolved or trained here: say what the jobs themselves hold
-        depth_start = jobs_depth_start(sweep_dir)
-        seeds = jobs_seeds(sweep_dir)
+        depth_start, seeds = jobs_starts_and_seeds(sweep_dir)
     provenance = {
         "name": name,
         "commands": commands if not args.report_only else None,

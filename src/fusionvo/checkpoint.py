@@ -175,16 +175,17 @@ def load_model_checkpoint(
     return depth_net.eval(), pose_net.eval(), dict(meta)
 
 
-def _evaluated_weights(path: str | Path, key: str) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
-    """``(checkpoint, weights)`` of the file a start key (``model.depth_init`` …) names: the EMA average of
-    a full training checkpoint when it has one, else its ``state_dict``; errors name ``key=path``."""
+def _evaluated_weights(path: str | Path, key: str) -> tuple[dict[str, Any], dict[str, torch.Tensor], str]:
+    """``(checkpoint, weights, where)`` of the file a start key (``model.depth_init`` …) names: the EMA
+    average of a full training checkpoint when it has one, else its ``state_dict``; ``where`` is the
+    ``key=path`` every error about it names."""
     where = f"{key}={str(path)!r}"
     if not Path(path).is_file():
         raise FileNotFoundError(f"{where}: no such checkpoint file")
     checkpoint = _read(Path(path), "cpu")
     if not isinstance(checkpoint, dict) or not isinstance(checkpoint.get("state_dict"), Mapping):
         raise ValueError(f"{where}: not a checkpoint with a 'state_dict' entry")
-    return checkpoint, {**checkpoint["state_dict"], **(checkpoint.get(EMA_KEY) or {}).get("average", {})}
+    return checkpoint, {**checkpoint["state_dict"], **(checkpoint.get(EMA_KEY) or {}).get("average", {})}, where
 
 
 def _prefixed(state: Mapping[str, torch.Tensor], prefix: str, where: str, expected: str = "") -> dict[str, torch.Tensor]:
@@ -201,8 +202,7 @@ def load_depth_init(depth_net: nn.Module, path: str | Path) -> Path:
     else its ``state_dict``. Every ``depth_net.*`` key must match ``depth_net`` (one error naming the
     first missing, unexpected or mis-shaped key); the pose net's keys are ignored.
     """
-    where = f"model.depth_init={str(path)!r}"
-    _, state = _evaluated_weights(path, "model.depth_init")
+    _, state, where = _evaluated_weights(path, "model.depth_init")
     load_state_strict(depth_net, _prefixed(state, NET_PREFIXES[0], where), where)
     return Path(path)
 
@@ -215,8 +215,7 @@ def load_pose_init(pose_net: PoseNet, path: str | Path) -> list[str]:
     ``rgb`` one (``pose_net.encoder.*`` and ``pose_net.regressor.*``); any other is one error naming it.
     How each variant's trunks start: :func:`fusionvo.models.start_from_rgb_pose`.
     """
-    where = f"model.pose_init={str(path)!r}"
-    checkpoint, state = _evaluated_weights(path, "model.pose_init")
+    checkpoint, state, where = _evaluated_weights(path, "model.pose_init")
     name = ((checkpoint.get(META_KEY) or {}).get("pose_net") or {}).get("name")
     if name is not None and name != "rgb":
         raise ValueError(f"{where}: its pose net is {name!r}; a pose start must be an 'rgb' pose net")
