@@ -11,10 +11,15 @@ split against the ground truth's ``G_t``:
 - ``speed_cv``: the spread of ``|t_P| / |t_G|`` (std / mean): the frame-to-frame scale fluctuation that
   a single 7-DoF scale per sequence cannot remove.
 
+With ``--conditions-dir`` (the set's ``sequences/``, holding ``NN/conditions.json``) a second table gives
+the mean and CV of the step-length ratio per camera condition (pairs by the pair rule of
+:mod:`fusionvo.metrics.conditions`): a mean below 1 is a step the net shortens there.
+
 Usage::
 
     python experiments/rpe_decomposition.py experiments/results/fusion_study/jobs [RUN_DIR ...] \
-        --gt-dir data/synthetic_96x320/poses [--out experiments/results/rpe_decomposition_cpu.md]
+        --gt-dir data/synthetic_96x320/poses [--conditions-dir data/synthetic_96x320/sequences] \
+        [--out experiments/results/rpe_decomposition_cpu.md]
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from fusionvo.metrics import kitti_odometry_metrics
+from fusionvo.metrics.conditions import CONDITIONS, load_frame_conditions, pair_conditions
 from fusionvo.trajectory import invert_affine, load_kitti_poses, relative_poses
 from fusionvo.utils.run_files import straight_motion_trajectory
 
@@ -42,7 +48,8 @@ def decompose(pred: np.ndarray, gt: np.ndarray, frame_ids: np.ndarray | None = N
         frame_ids: ``(N,)`` ground-truth frame of each prediction (``None``: every frame).
 
     Returns:
-        ``{"rpe_t", "speed_err", "rpe_t_true_speed", "ratio"}``, each ``(K,)`` over the pairs (t, t+1).
+        ``{"rpe_t", "speed_err", "rpe_t_true_speed", "ratio", "frame"}``, each ``(K,)`` over the pairs
+        (t, t+1); ``frame`` is t, the pair's first ground-truth frame.
     """
     result = kitti_odometry_metrics(pred, gt, alignment="7dof", frame_ids=frame_ids)
     pair = np.flatnonzero(np.diff(result.frame_ids) == 1)
@@ -56,7 +63,18 @@ def decompose(pred: np.ndarray, gt: np.ndarray, frame_ids: np.ndarray | None = N
     true_speed = np.linalg.norm((invert_affine(g_rel) @ rescaled)[:, :3, 3], axis=1)
     np.testing.assert_allclose(rpe_t.mean(), result.rpe_trans, rtol=1e-9)  # the metric, recomputed
     return {"rpe_t": rpe_t, "speed_err": np.abs(p_len - g_len), "rpe_t_true_speed": true_speed,
-            "ratio": p_len / np.maximum(g_len, 1e-12)}
+            "ratio": p_len / np.maximum(g_len, 1e-12), "frame": result.frame_ids[pair]}
+
+
+def ratio_by_condition(ratios: list[np.ndarray], conditions: list[np.ndarray]) -> dict[str, tuple[float, float, int]]:
+    """``{condition: (mean, CV, pairs)}`` of the step-length ratio, pooled over the sequences."""
+    ratio, condition = np.concatenate(ratios), np.concatenate(conditions)
+    out = {}
+    for kind in CONDITIONS:
+        r = ratio[condition == kind]
+        if len(r):
+            out[kind] = (float(r.mean()), float(r.std() / r.mean()), len(r))
+    return out
 
 
 def summarise(parts: list[dict[str, np.ndarray]]) -> dict[str, float]:
@@ -67,12 +85,26 @@ def summarise(parts: list[dict[str, np.ndarray]]) -> dict[str, float]:
             "speed_cv": float(cat["ratio"].std() / cat["ratio"].mean())}
 
 
+def condition_table(runs: list[tuple[str, list[dict[str, np.ndarray]], list[np.ndarray]]]) -> str:
+    """Markdown: per run, the step-length ratio's mean and CV in each condition."""
+    found = [(name, ratio_by_condition([p["ratio"] for p in parts], labels)) for name, parts, labels in runs]
+    kinds = [k for k in CONDITIONS if any(k in cells for _, cells in found)]
+    lines = ["| job | " + " | ".join(f"ratio mean / CV, {k}" for k in kinds) + " |",
+             "|---|" + "---:|" * len(kinds)]
+    for name, cells in found:
+        lines.append(f"| {name} | " + " | ".join(
+            f"{cells[k][0]:.2f} / {cells[k][1]:.2f}" if k in cells else "—" for k in kinds) + " |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("jobs", type=Path, nargs="+",
                         help="run directories, or folders of them (each with metrics.json, trajectories/)")
     parser.add_argument("--gt-dir", type=Path, required=True, help="folder of ground-truth NN.txt")
-    parser.add_argument("--out", type=Path, help="also write the table to this Markdown file")
+    parser.add_argument("--conditions-dir", type=Path,
+                        help="the set's sequences/ folder (NN/conditions.json): the step-length ratio per condition")
+    parser.add_argument("--out", type=Path, help="also write the table(s) to this Markdown file")
     args = parser.parse_args(argv)
     jobs: list[Path] = []
     for folder in args.jobs:
@@ -86,9 +118,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     rows: list[tuple[str, dict[str, float]]] = []
     straight: list[dict[str, np.ndarray]] = []
+    by_condition: list[tuple[str, list[dict[str, np.ndarray]], list[np.ndarray]]] = []
+    straight_labels: list[np.ndarray] = []
     for job in jobs:
         meta = json.loads((job / "metrics.json").read_text())
-        parts = []
+        parts, labels = [], []
         for traj in sorted((job / "trajectories").glob("*.txt")):
             gt_file = args.gt_dir / traj.name
             if not gt_file.is_file():
@@ -98,17 +132,26 @@ def main(argv: list[str] | None = None) -> int:
                 gt, _ = load_kitti_poses(gt_file)
                 pred, ids = load_kitti_poses(traj)
                 parts.append(decompose(pred, gt, ids))
+                frames = load_frame_conditions(args.conditions_dir / traj.stem / "conditions.json", len(gt)) \
+                    if args.conditions_dir else np.full(len(gt), CONDITIONS[0], dtype=object)
+                labels.append(pair_conditions(parts[-1]["frame"], frames))
             except ValueError as error:  # a malformed file: its name and line, no traceback
                 print(f"{traj}: {error}", file=sys.stderr)
                 return 2
             if job == jobs[0]:
                 straight.append(decompose(straight_motion_trajectory(gt), gt))
-        rows.append((f"{job.name} {meta.get('variant') or meta.get('fusion')}", summarise(parts)))
+                straight_labels.append(pair_conditions(straight[-1]["frame"], frames))
+        name = f"{job.name} {meta.get('variant') or meta.get('fusion')}"
+        rows.append((name, summarise(parts)))
+        by_condition.append((name, parts, labels))
     rows.append(("straight motion", summarise(straight)))
+    by_condition.append(("straight motion", straight, straight_labels))
     lines = ["| job | RPE t (m) | step-length error (m) | RPE t at the true step length (m) | step-length ratio CV |",
              "|---|---:|---:|---:|---:|"]
     lines += [f"| {name} | " + " | ".join(f"{row[c]:.3f}" for c in COLUMNS) + " |" for name, row in rows]
     table = "\n".join(lines)
+    if args.conditions_dir:
+        table += "\n\n" + condition_table(by_condition)
     print(table)
     if args.out:
         args.out.write_text(table + "\n")

@@ -56,3 +56,34 @@ def test_the_cli_tabulates_run_dirs_and_names_a_missing_ground_truth(tmp_path: P
     (tmp_path / "jobs" / "s-1" / "trajectories" / "09.txt").write_text("1 0 0\n")
     assert script.main([str(tmp_path / "jobs"), "--gt-dir", str(tmp_path / "gt")]) == 2
     assert "09.txt:1:" in capsys.readouterr().err
+
+
+def test_steps_shortened_in_a_low_light_section_show_in_its_ratio(tmp_path: Path) -> None:
+    import json
+
+    from fusionvo.trajectory import save_kitti_poses
+
+    script = load_experiment_script("rpe_decomposition")
+    gt = drive(200)
+    motions = relative_poses(gt)
+    motions[100:140, :3, 3] *= 0.5  # pairs 100..139 (frames 100..140) at half their length
+    (tmp_path / "gt").mkdir()
+    save_kitti_poses(tmp_path / "gt" / "09.txt", gt)
+    run = tmp_path / "jobs" / "s-0"
+    (run / "trajectories").mkdir(parents=True)
+    (run / "metrics.json").write_text('{"variant": "rgb"}')
+    save_kitti_poses(run / "trajectories" / "09.txt", chain_relative_poses(motions))
+    labels = ["normal"] * 200
+    labels[101:140] = ["low_light"] * 39  # with the pair rule, pairs 100..139 are low light
+    (tmp_path / "seqs" / "09").mkdir(parents=True)
+    (tmp_path / "seqs" / "09" / "conditions.json").write_text(json.dumps({"sections": [], "label": labels}))
+    out = tmp_path / "t.md"
+    assert script.main([str(tmp_path / "jobs"), "--gt-dir", str(tmp_path / "gt"),
+                        "--conditions-dir", str(tmp_path / "seqs"), "--out", str(out)]) == 0
+    row = next(line for line in out.read_text().splitlines() if line.startswith("| s-0 rgb |") and "/" in line)
+    normal, low = (cell.strip() for cell in row.strip("|").split("|")[1:])
+    # one 7-DoF scale for the sequence: the normal steps come out a little long, the dark ones at half that
+    n_mean, n_cv = map(float, normal.split(" / "))
+    l_mean, l_cv = map(float, low.split(" / "))
+    assert l_mean == pytest.approx(0.5 * n_mean, abs=0.01) and n_cv < 0.01 and l_cv < 0.01
+    assert 1.0 < n_mean < 1.2
