@@ -1,0 +1,9 @@
+- variant=late
+- experiment=fusion_study
+- seed=2
+- skip_completed=True
+- skip_failed=True
+- fusion.pose_net.normalize_rgb=per_pair
+- model.depth_init=/work/main/data/depth_start/cd4e8c6e21d63e779807/depth_start_160fc7a9fcd0.ckpt
+- model.depth_frozen_steps=200
+- model.pose_init=/work/main/data/depth_start/cd4e8c6e21d63e779807/depth_start_160fc7a9fcd0.ckpt
