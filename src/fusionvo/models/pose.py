@@ -79,7 +79,7 @@ class PoseNet(RecordsInitKwargs, nn.Module):
         pretrained: local path of a torchvision ``resnet18`` state dict for the encoder(s), or ``None``.
         normalize_rgb: feed RGB as ``(x - 0.45) / 0.225`` (``False``: raw ``[0, 1]`` as the authors' release;
             ``"per_pair"``: each pair standardised by its own mean and std over both frames, so a pair
-            under a tenth of the light gives the net the same input; both frames share the statistics,
+            at a few per cent of the light gives the net the same input; both frames share the statistics,
             which keeps the antisymmetric output antisymmetric).
         temporal_order: the net was trained on time-ordered pairs ``[I_prev, I_cur]`` with output
             ``T_prev→cur`` (Monodepth2 / the authors' release); then a call with ``source_is_previous=True``
