@@ -146,7 +146,8 @@ def test_per_pair_normalisation_gives_a_darkened_pair_the_same_pose():
     # relative brightness)
     torch.testing.assert_close(pair.mean(dim=(1, 2, 3)), torch.zeros(2), atol=1e-5, rtol=0)
     torch.testing.assert_close(pair.std(dim=(1, 2, 3)), torch.ones(2), atol=1e-5, rtol=0)
-    assert not torch.allclose(pair[:, :3].mean(dim=(1, 2, 3)), pair[:, 3:].mean(dim=(1, 2, 3)) + 1.0)
+    brighter = net.rgb_pair(rgb_t, 1.5 * rgb_t)  # per-frame statistics would make the two frames equal
+    assert (brighter[:, 3:].mean(dim=(1, 2, 3)) > brighter[:, :3].mean(dim=(1, 2, 3)) + 0.3).all()
     dark = 0.04  # the synthetic set's low-light sections: 2.5-7 % of the light
     with torch.no_grad():
         lit, dimmed = net(rgb_t, rgb_s), net(dark * rgb_t, dark * rgb_s)
