@@ -93,16 +93,18 @@ def train_command(
 
     One multirun per seed, all in ``sweep_dir`` (jobs ``seed<S>-<n>``): a study stopped part-way has
     every variant of its first seeds rather than every seed of its first variants. ``pose_start``: the
-    pose nets' trunks start from the depth start's RGB pose net too (``model.pose_init``).
+    pose nets' trunks start from the depth start's RGB pose net too (``model.pose_init``). An override
+    in ``extra`` of a key set here (``model.depth_frozen_steps=400``) takes precedence.
     """
     return [
         sys.executable, "-m", "fusionvo.train", "-m", "experiment=fusion_study",
         f"hydra.sweep.dir={sweep_dir}", f"seed={seed}", f"hydra.sweep.subdir=seed{seed}-${{hydra.job.num}}",
         "skip_completed=true", f"skip_failed={'false' if retry_failed else 'true'}",
-        *(QUICK_OVERRIDES if quick else ()), *extra,
+        *(QUICK_OVERRIDES if quick else ()),
         *([f"model.depth_init={depth_init}", f"model.depth_frozen_steps={DEPTH_START_FROZEN_STEPS}"]
           if depth_init is not None else []),
         *([f"model.pose_init={depth_init}"] if pose_start and depth_init is not None else []),
+        *extra,  # last: Hydra keeps the last value of a key, so the user's own (e.g. a longer freeze) wins
     ]
 
 

@@ -334,6 +334,10 @@ def test_run_study_command_and_publish(study_dir: Path, tmp_path: Path, capsys: 
     posed = run_study.train_command(tmp_path, 0, quick=False, extra=[], depth_init=tmp_path / "start.ckpt",
                                     pose_start=True)
     assert f"model.pose_init={tmp_path / 'start.ckpt'}" in posed  # the depth start's rgb pose net
+    # the user's own value of a key the study sets wins (Hydra keeps a key's last value)
+    longer = run_study.train_command(tmp_path, 0, quick=False, extra=["model.depth_frozen_steps=400"],
+                                     depth_init=tmp_path / "start.ckpt")
+    assert dict(arg.split("=", 1) for arg in longer[4:])["model.depth_frozen_steps"] == "400"
 
     def dry_run(*args: str) -> str:
         capsys.readouterr()
