@@ -74,7 +74,7 @@ def tiny_train_overrides(root: Path, batch_size: int = 2, max_steps: int = 2) ->
         "data.num_workers=0",
         "data.cache_images=true",
         "trainer.accelerator=cpu",
-        "trainer.precision=bf16-mixed",
+        "trainer.precision=${precision_auto:cpu}",  # what make train runs on this machine
         f"trainer.max_steps={max_steps}",
         "trainer.max_epochs=-1",
         "trainer.check_val_every_n_epoch=null",
@@ -99,6 +99,7 @@ def compose_train(overrides: Sequence[str], run_dir: Path | None = None):
     from omegaconf import open_dict
 
     import fusionvo.utils.dashboards  # noqa: F401  (registers ${study_group:}, as importing fusionvo.train does)
+    import fusionvo.utils.hardware  # noqa: F401  (registers ${precision_auto:}, the same)
 
     extra = [f"paths.output_dir={run_dir}"] if run_dir is not None else []
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):

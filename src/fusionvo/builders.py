@@ -14,6 +14,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from fusionvo.utils.cli import root_cause
+from fusionvo.utils.hardware import FALLBACK_PRECISION, warn_if_slow_precision  # registers ${precision_auto:}
 
 log = logging.getLogger(__name__)
 
@@ -54,6 +55,7 @@ def build_trainer(cfg: DictConfig):
         # letting Lightning reject the combination.
         callbacks = [c for c in callbacks if not isinstance(c, ProgressBar)]
     loggers = instantiate_all(cfg.get("logger"), "logger")
+    warn_if_slow_precision(cfg.trainer.get("accelerator", "auto"), cfg.trainer.get("precision", FALLBACK_PRECISION))
     return instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
 
 

@@ -24,6 +24,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from fusionvo.utils import hardware  # noqa: F401 - registers ${precision_auto:}, which the fingerprint resolves
 from fusionvo.utils.cli import CONF_DIR
 from fusionvo.utils.provenance import RESULT_NEUTRAL_KEYS, drop_keys
 
