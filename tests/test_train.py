@@ -70,6 +70,7 @@ def test_each_fusion_trains_validates_tests_and_writes_the_run_dir(fusion: str, 
     assert test["04"]["t_rel"] is None  # 8 frames (~8 m) hold no 100 m sub-sequence: NaN -> null
     assert set(metrics["baseline_straight"]) == {"04", "average"}
     assert metrics["train_seconds"] > 0 and record.fusion == fusion
+    assert metrics["train_steps"] == 1 and metrics["cut_short"] is None  # the full step budget
 
     poses, _ = load_kitti_poses(run_dir / "trajectories" / "04.txt")
     assert poses.shape == (8, 4, 4) and np.isfinite(poses).all()
@@ -489,6 +490,18 @@ def test_straight_motion_baseline_is_exact_on_straight_ground_truth() -> None:
     assert result["00"]["ate_rmse"] < 1e-9 and result["00"]["t_rel"] < 1e-6
     assert result["01"]["ate_rmse"] > 1.0 and result["01"]["r_rel"] > 10.0  # a straight line misses a 100° arc
     assert result["average"]["ate_rmse"] == pytest.approx((result["00"]["ate_rmse"] + result["01"]["ate_rmse"]) / 2)
+
+
+def test_a_run_stopped_by_max_time_before_max_steps_says_so() -> None:
+    from fusionvo.run_record import cut_short_note
+
+    guard = {"max_steps": 700, "max_time": "00:00:16:00"}
+    note = cut_short_note(guard, 371)
+    assert note == ("training stopped at step 371 of trainer.max_steps=700 (trainer.max_time=00:00:16:00): "
+                    "53 % of the step budget")
+    assert cut_short_note(guard, 700) is None  # the whole budget
+    assert cut_short_note({"max_steps": -1, "max_time": None}, 5) is None  # an epoch budget: no step target
+    assert "max_time" not in cut_short_note({"max_steps": 10, "max_time": None}, 4)  # e.g. an early stop
 
 
 def test_a_cli_run_prints_each_lightning_line_once_and_no_advertising(tiny_dataset: Path, tmp_path: Path) -> None:

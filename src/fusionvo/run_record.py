@@ -43,6 +43,8 @@ class RunRecord:
     baseline_straight: dict[str, Any] | None = None
     best_val: dict[str, Any] | None = None  # {"average", "sequences", "epoch", "step"}
     train_seconds: float | None = None
+    train_steps: int | None = None  # optimiser steps when the fit ended
+    cut_short: str | None = None  # why it ended before trainer.max_steps (cut_short_note), else None
     checkpoint: str | None = None  # the checkpoint the test stage used
     depth_source: str | None = None
     depth_init: str | None = None
@@ -108,6 +110,18 @@ class RunRecord:
         return write_metrics_json(run_dir, self.to_dict())
 
 
+def cut_short_note(trainer_cfg: Mapping[str, Any], steps: int) -> str | None:
+    """One line when a fit ended at ``steps`` before ``trainer.max_steps`` (by ``trainer.max_time`` when set):
+    such a run trained less than its config says and is not comparable with the full ones."""
+    max_steps = int(trainer_cfg.get("max_steps") or -1)
+    if max_steps <= 0 or steps >= max_steps:
+        return None
+    max_time = trainer_cfg.get("max_time")
+    cause = f" (trainer.max_time={max_time})" if max_time else ""
+    return (f"training stopped at step {steps} of trainer.max_steps={max_steps}{cause}: "
+            f"{100 * steps / max_steps:.0f} % of the step budget")
+
+
 def completed_record(cfg: DictConfig) -> RunRecord | None:
     """``skip_completed``: the run dir's ``metrics.json`` when it records this very config as done.
 
@@ -150,4 +164,7 @@ def print_results(record: RunRecord) -> None:
         table.add_row(seq, *cells(metrics), style="bold" if seq == "average" else None)
     if record.baseline_straight:
         table.add_row("straight motion (avg)", *cells(record.baseline_straight["average"]), style="dim")
-    Console(stderr=False).print(table)
+    console = Console(stderr=False)
+    console.print(table)
+    if record.cut_short:
+        console.print(f"[bold yellow]{record.cut_short}[/]")

@@ -37,7 +37,7 @@ from fusionvo.builders import (
     tested_checkpoint,
 )
 from fusionvo.config_checks import ConfigError, check_overrides, validate_config
-from fusionvo.run_record import RunRecord, completed_record, print_results
+from fusionvo.run_record import RunRecord, completed_record, cut_short_note, print_results
 from fusionvo.utils.cli import CONF_DIR, is_multirun, is_rank_zero, one_line_errors, run_job
 from fusionvo.utils.dashboards import job_hparams, log_study_summary  # also registers ${study_group:}
 from fusionvo.utils.loggers import close_wandb, finish_loggers
@@ -75,6 +75,10 @@ def train(cfg: DictConfig) -> RunRecord:
         started = time.perf_counter()
         trainer.fit(system, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
         record.train_seconds = time.perf_counter() - started
+        record.train_steps = int(trainer.global_step)
+        record.cut_short = cut_short_note(cfg.trainer, record.train_steps)
+        if record.cut_short:
+            log.warning(record.cut_short)
         record.checkpoint = tested_checkpoint(trainer)
     record.best_val = system.best_val
     if cfg.get("test", True):
