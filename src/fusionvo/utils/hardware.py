@@ -2,7 +2,7 @@
 
 ``${precision_auto:cpu}`` (``conf/trainer/cpu.yaml``) resolves to ``bf16-mixed`` where the device has native
 bf16 kernels and to ``32-true`` elsewhere. On a CPU without them (AVX2 only) oneDNN falls back to a slow
-path: there the bf16-mixed step ran 11-13x the fp32 one (``experiments/results/train_throughput_cpu.md``).
+path: there the bf16-mixed step ran 11-13x the fp32 one (``experiments/results/throughput_cpu.md``).
 The resolved value is what the run directory's ``config.yaml`` and the config hashes record.
 """
 
@@ -42,8 +42,8 @@ def warn_if_slow_precision(accelerator: str, precision: str) -> None:
     one info line when the fp32 fallback was picked for that reason."""
     native = native_bf16(str(accelerator))
     if str(precision) == FALLBACK_PRECISION and not native and str(accelerator) in ("cpu", "auto"):
-        log.info("training in %s: this CPU has no native bf16 kernels (bf16-mixed would run many times slower)",
-                 precision)
+        log.info("trainer.precision=%s: this CPU has no native bf16 kernels (bf16-mixed would run many times "
+                 "slower here)", precision)
     if str(precision).startswith("bf16") and not native:
         log.warning("trainer.precision=%s on a %s without native bf16 kernels: it runs many times slower than "
                     "32-true here (trainer.precision='${precision_auto:%s}' picks the fast one)",
