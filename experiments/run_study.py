@@ -308,6 +308,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.pose_start and args.depth_start == "none":
         parser.error("--pose-start starts the pose nets from the depth start: not with --depth-start none")
+    # the start that study.json records must be the one the jobs get: its keys come from the flags only
+    override_keys = {text.split("=", 1)[0].lstrip("+~") for text in extra}
+    if "model.depth_init" in override_keys and args.depth_start != "none":
+        parser.error("model.depth_init after --: give the start as --depth-start PATH "
+                     f"(--depth-start {args.depth_start} sets model.depth_init for every job)")
+    if "model.pose_init" in override_keys and args.pose_start:
+        parser.error("model.pose_init after -- and --pose-start both set the pose start: give one")
 
     name = args.name or ("fusion_study_quick" if args.quick else "fusion_study")
     stamp = dt.datetime.now().strftime("%Y-%m-%d_%H-%M-%S")

@@ -347,6 +347,12 @@ def test_run_study_command_and_publish(study_dir: Path, tmp_path: Path, capsys: 
     assert "model.depth_init=<depth start> model.depth_frozen_steps=200 model.pose_init=<depth start>" in dry_run(
         "--pose-start", "--", "variant=rgb")
     assert "model.depth_init" not in dry_run("--depth-start", "none")
+    # a start given after -- would differ from the one study.json records: one error line instead
+    for args, flag in ((["--", "model.depth_init=/a.ckpt"], "--depth-start PATH"),
+                       (["--pose-start", "--", "model.pose_init=/a.ckpt"], "give one")):
+        with pytest.raises(SystemExit) as stop:
+            run_study.main(["--dry-run", "--name", "dry", "--sweep-dir", str(tmp_path / "dry"), *args])
+        assert stop.value.code == 2 and flag in capsys.readouterr().err
     assert f"model.depth_init={tmp_path / 'own.ckpt'}" in dry_run("--depth-start", str(tmp_path / "own.ckpt"))
 
     results = tmp_path / "results" / "fusion_study"
