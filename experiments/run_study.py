@@ -37,6 +37,7 @@ import subprocess
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "experiments" / "results"
@@ -113,19 +114,23 @@ def train_command(
 STUDY_ROW_KEYS = ("variant", "fusion", "experiment_name", "hydra", "model.pose_init")
 
 
+def parsed_overrides(extra: Sequence[str]) -> list[tuple[str, Any]]:
+    """``(key, Hydra Override)`` of each extra override, the key without its ``+``/``~`` prefix."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parser = OverridesParser.create()
+    return [(override.key_or_group.removeprefix("+").removeprefix("~"), override)
+            for override in (parser.parse_override(text) for text in extra)]
+
+
 def depth_start_overrides(extra: Sequence[str]) -> tuple[list[str], list[str]]:
     """Split the study's extra overrides into those the depth start takes and those it leaves out.
 
     Left out: the row keys (``STUDY_ROW_KEYS`` and below) and every sweep (``a=1,2``, ``range(...)``):
     one start is shared by all jobs of a sweep, so it is trained from the unswept config.
     """
-    from hydra.core.override_parser.overrides_parser import OverridesParser
-
-    parser = OverridesParser.create()
     kept, left_out = [], []
-    for text in extra:
-        override = parser.parse_override(text)
-        key = override.key_or_group.removeprefix("+").removeprefix("~")
+    for text, (key, override) in zip(extra, parsed_overrides(extra)):
         row_key = any(key == root or key.startswith(f"{root}.") or key.startswith(f"{root}/") for root in STUDY_ROW_KEYS)
         (left_out if row_key or override.is_sweep_override() else kept).append(text)
     return kept, left_out
@@ -309,7 +314,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.pose_start and args.depth_start == "none":
         parser.error("--pose-start starts the pose nets from the depth start: not with --depth-start none")
     # the start that study.json records must be the one the jobs get: its keys come from the flags only
-    override_keys = {text.split("=", 1)[0].lstrip("+~") for text in extra}
+    override_keys = {key for key, _ in parsed_overrides(extra)}
     if "model.depth_init" in override_keys and args.depth_start != "none":
         parser.error("model.depth_init after --: give the start as --depth-start PATH "
                      f"(--depth-start {args.depth_start} sets model.depth_init for every job)")
