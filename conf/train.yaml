@@ -40,6 +40,11 @@ ckpt_path: null
 # kept as failed unless skip_failed=false (retry it).
 skip_completed: false
 skip_failed: true
+# A job killed in flight (a session cut off, a machine lost) whose run dir holds checkpoints/last.ckpt of
+# this very config (its config.yaml's config hash) and no finished metrics.json: go on from that
+# checkpoint instead of step 0 (exact: the same weights as an unbroken run). The curve logged before it
+# is kept as csv/metrics.before_step_<N>.csv. run_study.py turns it on for its jobs and the depth start.
+resume_interrupted: false
 # train=false + ckpt_path=...: only the test stage on that checkpoint.
 train: true
 # After fit: test on the test sequences with checkpoints/best.ckpt (last.ckpt without validation)

@@ -23,8 +23,11 @@ a sweep folder first, so a study spread over several sessions only trains what n
 
 Resume: every job runs with ``skip_completed=true``, so a study run again on the same sweep folder
 (``--resume``: the latest one of ``--name``, or ``--sweep-dir``) keeps each job whose run directory holds
-a ``metrics.json`` of the same composed config (its ``config_hash``) and trains the others: a killed
-study loses at most the job in flight. A failed job stays failed unless ``--retry-failed``.
+a ``metrics.json`` of the same composed config (its ``config_hash``) and trains the others. With
+``resume_interrupted=true`` the job that was in flight goes on from its last ``checkpoints/last.ckpt``
+(written every ``callbacks.last_checkpoint.every_n_train_steps``) rather than from step 0, and so does
+an interrupted depth start: a killed study loses at most the steps since those checkpoints, on the
+machine that holds the sweep folder. A failed job stays failed unless ``--retry-failed``.
 """
 
 from __future__ import annotations
@@ -100,7 +103,7 @@ def train_command(
     return [
         sys.executable, "-m", "fusionvo.train", "-m", "experiment=fusion_study",
         f"hydra.sweep.dir={sweep_dir}", f"seed={seed}", f"hydra.sweep.subdir=seed{seed}-${{hydra.job.num}}",
-        "skip_completed=true", f"skip_failed={'false' if retry_failed else 'true'}",
+        "skip_completed=true", f"skip_failed={'false' if retry_failed else 'true'}", "resume_interrupted=true",
         *(QUICK_OVERRIDES if quick else ()),
         *([f"model.depth_init={depth_init}", f"model.depth_frozen_steps={DEPTH_START_FROZEN_STEPS}"]
           if depth_init is not None else []),

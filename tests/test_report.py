@@ -326,6 +326,7 @@ def test_run_study_command_and_publish(study_dir: Path, tmp_path: Path, capsys: 
     assert "trainer.max_steps=2" not in run_study.train_command(tmp_path, 0, quick=False, extra=[])
     # every job keeps its finished result when the study is run again; failures only on request
     assert "skip_completed=true" in command and "skip_failed=true" in command
+    assert "resume_interrupted=true" in command  # and the job in flight goes on from its last.ckpt
     assert "skip_failed=false" in run_study.train_command(tmp_path, 0, quick=False, extra=[], retry_failed=True)
     # from the shared depth start, the depth net is held for the first steps
     started = run_study.train_command(tmp_path, 0, quick=False, extra=[], depth_init=tmp_path / "start.ckpt")

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 import pytest
@@ -375,6 +376,36 @@ def test_the_depth_start_is_cached_and_remade_when_its_config_changes(tmp_path: 
     retrained, record = ensure_depth_start(["trainer.max_steps=3"], cache_root=cache, root_dir=tmp_path,
                                            train=fake_train)
     assert retrained.parent == first.parent and retrained != first and record["reused"]
+
+
+def test_an_interrupted_depth_start_goes_on_from_its_last_checkpoint(tmp_path: Path) -> None:
+    from fusionvo.study import ensure_depth_start, run_pretrain
+
+    seen = []
+
+    def fake_train(overrides, run_dir):  # what it finds of the earlier attempt, then a finished run
+        seen.append(sorted(p.name for p in run_dir.rglob("*")) if run_dir.exists() else None)
+        (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
+        torch.save({"state_dict": {"depth_net.w": torch.ones(1)}}, run_dir / "best.ckpt")
+        return {"status": "ok", "checkpoint": str(run_dir / "best.ckpt"), "resumed_from_step": 300}
+
+    cache = tmp_path / "cache"
+    ensure_depth_start(["trainer.max_steps=3"], cache_root=cache, root_dir=tmp_path, train=fake_train)
+    (folder,) = cache.iterdir()
+    (folder / "depth_start.json").unlink()  # as if killed before the record: the run is kept to go on from
+    (folder / "run" / "checkpoints" / "last.ckpt").write_bytes(b"")
+    _, record = ensure_depth_start(["trainer.max_steps=3"], cache_root=cache, root_dir=tmp_path, train=fake_train)
+    assert "last.ckpt" in seen[-1] and record["resumed_from_step"] == 300 and not record["reused"]
+    (folder / "depth_start.json").unlink()
+    (folder / "run" / "checkpoints" / "last.ckpt").unlink()  # nothing to go on from: started again
+    ensure_depth_start(["trainer.max_steps=3"], cache_root=cache, root_dir=tmp_path, train=fake_train)
+    assert seen[-1] is None
+    commands = []
+    exited = mock.Mock(returncode=1)
+    with mock.patch("fusionvo.study.subprocess.run", side_effect=lambda cmd: commands.append(cmd) or exited):
+        with pytest.raises(RuntimeError, match="wrote no"):
+            run_pretrain([], tmp_path / "nothing")
+    assert "resume_interrupted=true" in commands[0]  # the pretraining run itself resumes
 
 
 def test_pose_init_off_leaves_the_job_hash_and_the_depth_start_fingerprint_as_before(tiny_dataset: Path,

@@ -7,6 +7,7 @@ import csv
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -308,8 +309,9 @@ def _resume_overrides(root: Path) -> list[str]:
 
 @pytest.fixture(scope="module")
 def resume_runs(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """unbroken: a full run; killed: the same run SIGKILLed after its first last.ckpt; resumed: the
-    killed run continued from that last.ckpt in a fresh run directory."""
+    """unbroken: a full run; killed: the same run SIGKILLed after its first last.ckpt; resumed: a copy of
+    the killed run's directory, run again with ``resume_interrupted=true`` (what a study does with the job
+    in flight when it was cut off): it goes on from that last.ckpt."""
     base = tmp_path_factory.mktemp("resume")
     dirs = {name: base / name for name in ("unbroken", "killed", "resumed")}
     overrides = _resume_overrides(tiny_dataset)
@@ -337,9 +339,44 @@ def resume_runs(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) ->
     killed_at = torch.load(last, map_location="cpu", weights_only=False)["global_step"]
     assert 0 < killed_at < 6
 
-    result = run_train_cli([*overrides, f"ckpt_path={last}", f"hydra.run.dir={dirs['resumed']}"], cwd=base)
+    shutil.copytree(dirs["killed"], dirs["resumed"])
+    result = run_train_cli([*overrides, "resume_interrupted=true", f"hydra.run.dir={dirs['resumed']}"], cwd=base)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
     return dirs
+
+
+def test_a_killed_run_run_again_goes_on_from_its_last_checkpoint_and_keeps_its_curve(
+        resume_runs: dict[str, Path]) -> None:
+    killed_at = torch.load(resume_runs["killed"] / "checkpoints" / "last.ckpt", map_location="cpu",
+                           weights_only=False)["global_step"]
+    record = load_metrics(resume_runs["resumed"])
+    assert record["status"] == "ok" and record["resumed_from_step"] == killed_at and record["train_steps"] == 6
+    assert load_metrics(resume_runs["unbroken"])["resumed_from_step"] is None
+    before = resume_runs["resumed"] / "csv" / f"metrics.before_step_{killed_at}.csv"
+    with before.open(newline="") as f:
+        earlier = {int(r["step"]): float(r["train/loss"]) for r in csv.DictReader(f) if r.get("train/loss")}
+    killed = losses_by_step(resume_runs["killed"])
+    assert earlier == {step: loss for step, loss in killed.items() if step < killed_at} and earlier
+    assert "resume_interrupted: going on from" in (resume_runs["resumed"] / "train.log").read_text()
+
+
+def test_resume_interrupted_takes_only_a_last_checkpoint_of_the_same_config(tiny_dataset: Path,
+                                                                          tmp_path: Path) -> None:
+    from fusionvo.run_record import interrupted_checkpoint
+    from fusionvo.utils.run_files import write_resolved_config
+
+    base = [*_resume_overrides(tiny_dataset), "resume_interrupted=true"]
+    cfg = compose_train(base, run_dir=tmp_path)
+    assert interrupted_checkpoint(cfg) is None  # nothing there
+    write_resolved_config(tmp_path, cfg)
+    (tmp_path / "checkpoints").mkdir()
+    (tmp_path / "checkpoints" / "last.ckpt").write_bytes(b"")
+    assert interrupted_checkpoint(cfg) == tmp_path / "checkpoints" / "last.ckpt"
+    assert interrupted_checkpoint(compose_train([*base, "seed=1"], run_dir=tmp_path)) is None  # another config
+    assert interrupted_checkpoint(compose_train([*base, "resume_interrupted=false"], run_dir=tmp_path)) is None
+    assert interrupted_checkpoint(compose_train([*base, "train=false"], run_dir=tmp_path)) is None
+    given = compose_train([*base, f"ckpt_path={tmp_path / 'other.ckpt'}"], run_dir=tmp_path)
+    assert interrupted_checkpoint(given) is None  # an explicit ckpt_path wins
 
 
 def test_run_killed_mid_epoch_and_resumed_ends_with_the_same_weights(resume_runs: dict[str, Path]) -> None:

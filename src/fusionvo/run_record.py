@@ -2,7 +2,8 @@
 
 :class:`RunRecord` is built by ``fusionvo.train`` (:meth:`RunRecord.of_config`, then the fit and test
 results), or for a failed job by :meth:`RunRecord.failed`; :func:`completed_record` reads it back for
-``skip_completed``. :func:`print_results` shows its test metrics.
+``skip_completed``, :func:`interrupted_checkpoint` finds what a job killed in flight left for
+``resume_interrupted``. :func:`print_results` shows its test metrics.
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ class RunRecord:
     train_seconds: float | None = None
     train_steps: int | None = None  # optimiser steps when the fit ended
     cut_short: str | None = None  # why it ended before trainer.max_steps (cut_short_note), else None
+    resumed_from_step: int | None = None  # resume_interrupted: the step of the last.ckpt the fit went on from
     checkpoint: str | None = None  # the checkpoint the test stage used
     depth_source: str | None = None
     depth_init: str | None = None
@@ -141,6 +143,52 @@ def completed_record(cfg: DictConfig) -> RunRecord | None:
     if not isinstance(record, dict) or record.get("status") not in done or record.get("config_hash") != config_hash(cfg):
         return None
     return RunRecord.from_json(record)
+
+
+def interrupted_checkpoint(cfg: DictConfig) -> Path | None:
+    """``resume_interrupted``: the run dir's ``checkpoints/last.ckpt`` when a fit of this very config was
+    killed in flight there, else None.
+
+    This very config: the run dir's ``config.yaml`` (written when that fit started) has ``cfg``'s config
+    hash. Called after :func:`completed_record`, so a finished job never gets here; an explicit
+    ``ckpt_path`` or ``train=false`` wins.
+    """
+    from omegaconf import OmegaConf
+
+    from fusionvo.utils.provenance import config_hash
+
+    run_dir = Path(cfg.paths.output_dir)
+    last = run_dir / "checkpoints" / "last.ckpt"
+    started = run_dir / "config.yaml"
+    if not cfg.get("resume_interrupted", False) or cfg.get("ckpt_path") or not cfg.get("train", True):
+        return None
+    if not (last.is_file() and started.is_file()):
+        return None
+    if config_hash(OmegaConf.load(started)) != config_hash(cfg):
+        return None
+    return last
+
+
+def keep_curve_before(run_dir: str | Path, step: int) -> list[Path]:
+    """Before a fit resumes at ``step`` in ``run_dir``: move each ``metrics.csv`` under it (the CSV logger
+    deletes its file when it starts) to ``metrics.before_step_<step>.csv``, keeping the rows of the steps
+    before ``step`` (the resumed fit logs the later ones again). Returns the kept files."""
+    import csv
+
+    kept = []
+    for path in sorted(Path(run_dir).rglob("metrics.csv")):
+        with path.open(newline="") as f:
+            reader = csv.DictReader(f)
+            fieldnames, rows = reader.fieldnames or [], list(reader)
+        earlier = [r for r in rows if r.get("step") not in (None, "") and int(float(r["step"])) < step]
+        target = path.with_name(f"metrics.before_step_{step}.csv")
+        with target.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=fieldnames)
+            writer.writeheader()
+            writer.writerows(earlier)
+        path.unlink()
+        kept.append(target)
+    return kept
 
 
 def print_results(record: RunRecord) -> None:

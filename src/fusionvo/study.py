@@ -8,6 +8,9 @@ makes a new one. Layout::
     <cache_root>/<fingerprint>/depth_start.ckpt   the checkpoint (written before depth_start.json)
     <cache_root>/<fingerprint>/depth_start.json   fingerprint, config, test depth/odometry, wall time
     <cache_root>/<fingerprint>/run/               the pretraining run directory
+
+An interrupted pretraining (no ``depth_start.json`` yet) goes on from its ``run/checkpoints/last.ckpt``
+(``resume_interrupted=true``); without one it starts again.
 """
 
 from __future__ import annotations
@@ -115,7 +118,7 @@ def named_by_weights(ckpt: Path, digest: str) -> Path:
 def run_pretrain(overrides: Sequence[str], run_dir: Path) -> dict[str, Any]:
     """``python -m fusionvo.train experiment=depth_pretrain OVERRIDES`` into ``run_dir``; its metrics.json."""
     command = [sys.executable, "-m", "fusionvo.train", f"experiment={PRETRAIN_EXPERIMENT}",
-               f"hydra.run.dir={run_dir}", *overrides]
+               f"hydra.run.dir={run_dir}", "resume_interrupted=true", *overrides]
     print(f"[depth start] training: {' '.join(command)}", flush=True)
     done = subprocess.run(command)
     metrics_path = run_dir / "metrics.json"
@@ -154,8 +157,8 @@ def ensure_depth_start(
         digest = depth_weights_digest(found)
         return named_by_weights(found, digest), {**record, "depth_weights_sha256": digest, "reused": True}
     run_dir = folder / "run"
-    if run_dir.exists():  # an interrupted earlier attempt
-        shutil.rmtree(run_dir)
+    if run_dir.exists() and not (run_dir / "checkpoints" / "last.ckpt").is_file():
+        shutil.rmtree(run_dir)  # an interrupted earlier attempt with nothing to go on from
     started = time.perf_counter()
     metrics = train(list(overrides), run_dir)
     ckpt = folder / CHECKPOINT_NAME
@@ -168,6 +171,7 @@ def ensure_depth_start(
         "overrides": list(overrides),
         "wall_seconds": time.perf_counter() - started,
         "train_seconds": metrics.get("train_seconds"),
+        "resumed_from_step": metrics.get("resumed_from_step"),
         "test_depth": metrics.get("test_depth"),
         "test_average": (metrics.get("test") or {}).get("average"),
         "baseline_straight_average": (metrics.get("baseline_straight") or {}).get("average"),

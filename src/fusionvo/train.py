@@ -37,7 +37,14 @@ from fusionvo.builders import (
     tested_checkpoint,
 )
 from fusionvo.config_checks import ConfigError, check_overrides, validate_config
-from fusionvo.run_record import RunRecord, completed_record, cut_short_note, print_results
+from fusionvo.run_record import (
+    RunRecord,
+    completed_record,
+    cut_short_note,
+    interrupted_checkpoint,
+    keep_curve_before,
+    print_results,
+)
 from fusionvo.utils.cli import CONF_DIR, is_multirun, is_rank_zero, one_line_errors, run_job
 from fusionvo.utils.dashboards import job_hparams, log_study_summary  # also registers ${study_group:}
 from fusionvo.utils.loggers import close_wandb, finish_loggers
@@ -45,18 +52,27 @@ from fusionvo.utils.loggers import close_wandb, finish_loggers
 log = logging.getLogger("fusionvo.train")
 
 
-def train(cfg: DictConfig) -> RunRecord:
+def train(cfg: DictConfig, resume_from: Path | None = None) -> RunRecord:
     """Fit, test and write the run directory; returns the run's ``metrics.json`` record.
 
     Args:
         cfg: a composed ``conf/train.yaml`` (``paths.output_dir`` is the run directory).
+        resume_from: the ``last.ckpt`` of this config's fit killed in flight in the run directory
+            (:func:`~fusionvo.run_record.interrupted_checkpoint`): the fit goes on from it.
     """
     import lightning.pytorch as pl
+    import torch
     from hydra.utils import instantiate
 
     from fusionvo.utils.run_files import write_resolved_config
 
     run_dir = Path(cfg.paths.output_dir)
+    resumed_step = None
+    if resume_from is not None:
+        resumed_step = int(torch.load(resume_from, map_location="cpu", weights_only=False)["global_step"])
+        kept = keep_curve_before(run_dir, resumed_step) if is_rank_zero() else []
+        log.info("resume_interrupted: going on from %s (step %d); the curve before it: %s", resume_from,
+                 resumed_step, ", ".join(str(p.relative_to(run_dir)) for p in kept) or "none")
     configure_cpu_allocator(cfg)
     pl.seed_everything(cfg.seed, workers=True)
     datamodule = instantiate(cfg.data)
@@ -73,7 +89,8 @@ def train(cfg: DictConfig) -> RunRecord:
     )
     if cfg.get("train", True):
         started = time.perf_counter()
-        trainer.fit(system, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+        trainer.fit(system, datamodule=datamodule, ckpt_path=resume_from or cfg.get("ckpt_path"))
+        record.resumed_from_step = resumed_step
         record.train_seconds = time.perf_counter() - started
         record.train_steps = int(trainer.global_step)
         record.cut_short = cut_short_note(cfg.trainer, record.train_steps)
@@ -115,7 +132,7 @@ def run(cfg: DictConfig) -> float:
         validate_config(cfg)
         kept = completed_record(cfg)
         if kept is None:
-            return train(cfg)
+            return train(cfg, resume_from=interrupted_checkpoint(cfg))
         log.info("skip_completed: %s already holds this job's %s result: kept, not trained again",
                  cfg.paths.output_dir, kept.status)
         return kept

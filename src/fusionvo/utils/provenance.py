@@ -27,7 +27,8 @@ RESULT_NEUTRAL_KEYS: tuple[str, ...] = (
     "callbacks.image_panels", "callbacks.run_outputs", "callbacks.progress_bar", "callbacks.model_summary", "callbacks.lr_monitor",
 )
 # ... plus where or how a run is kept: a resumed study may change them
-CONFIG_HASH_IGNORED: tuple[str, ...] = ("paths", "skip_completed", "skip_failed", "logger", *RESULT_NEUTRAL_KEYS)
+CONFIG_HASH_IGNORED: tuple[str, ...] = ("paths", "skip_completed", "skip_failed", "resume_interrupted", "logger",
+                                         *RESULT_NEUTRAL_KEYS)
 # Options added after runs were recorded, left out of the hashes while at their off value: a run that does
 # not use one learns what it learned before, so its recorded jobs and the cached depth start stay valid.
 INERT_WHEN_OFF: dict[str, Any] = {"model.pose_init": None}
