@@ -454,3 +454,17 @@ def test_depth_bad_inputs() -> None:
         depth_metrics(torch.zeros(1, 1, 4, 4), torch.ones(1, 1, 4, 4))
     with pytest.raises(ValueError, match="no image with valid ground-truth depth"), pytest.warns(UserWarning):
         DepthMetric().compute()  # torchmetrics warns about compute before update; we raise
+
+
+def test_disparity_health_reads_a_flat_saturated_map_and_a_spread_one() -> None:
+    from fusionvo.metrics import disparity_health
+
+    flat = disparity_health(torch.full((2, 1, 4, 6), 0.99))  # the collapse of the fp32 runs
+    assert flat["disp_mean"].item() == pytest.approx(0.99) and flat["disp_cv"].item() == pytest.approx(0.0, abs=1e-6)
+    assert flat["disp_saturated"].item() == 1.0
+    spread = torch.tensor([[0.25, 0.75], [0.25, 0.75]]).reshape(1, 1, 2, 2)
+    health = disparity_health(torch.cat([spread, torch.tensor([0.01, 0.5, 0.5, 0.5]).reshape(1, 1, 2, 2)]))
+    assert health["disp_mean"].item() == pytest.approx((0.5 + 1.51 / 4) / 2)
+    cv_second = torch.tensor([0.01, 0.5, 0.5, 0.5]).std(unbiased=False).item() / (1.51 / 4)
+    assert health["disp_cv"].item() == pytest.approx((0.5 + cv_second) / 2)  # std/mean per image, then averaged
+    assert health["disp_saturated"].item() == pytest.approx(1 / 8)  # the one pixel at 0.01

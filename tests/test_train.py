@@ -86,6 +86,9 @@ def test_each_fusion_trains_validates_tests_and_writes_the_run_dir(fusion: str, 
     step0 = next(r for r in rows if r.get("train/loss"))
     assert all(math.isfinite(float(step0[k])) for k in LOSS_TERMS)
     assert (float(step0["train/regulariser"]) != 0.0) == (fusion == "mlf")  # the CE regulariser: mlf only
+    # the depth net's health is on the dashboards: a sigmoid disparity's mean, spread and saturated share
+    assert 0.0 < float(step0["train/disp_mean"]) < 1.0 and float(step0["train/disp_cv"]) > 0.0
+    assert 0.0 <= float(step0["train/disp_saturated"]) <= 1.0 and float(step0["train/translation"]) > 0.0
     assert any(k.startswith("exchange/") for k in logged) == (fusion == "mlf")
     images = {p.name.rsplit("_", 1)[0] for p in (run_dir / "csv" / "images").glob("*.png")}
     assert {"train_input", "train_disparity", "train_warped_prev", "train_automask", "val_input",

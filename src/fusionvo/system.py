@@ -25,7 +25,7 @@ from fusionvo.evaluation_steps import ODOMETRY_KEYS, EvaluationSteps
 from fusionvo.geometry import pose_vec_to_mat
 from fusionvo.inference import infer_pairs, true_disparity
 from fusionvo.losses import LossOutput, SelfSupervisedLoss
-from fusionvo.metrics import DepthMetric, OdometryMetric
+from fusionvo.metrics import DepthMetric, OdometryMetric, disparity_health
 from fusionvo.optim import check_lr_scales, grouped_optimizer
 
 log = logging.getLogger(__name__)
@@ -194,6 +194,10 @@ class FusionVOSystem(EvaluationSteps, pl.LightningModule):
             return self._skip_step()
         terms = {"loss": total, "photometric": out.photometric, "geometric": out.geometric,
                  "smoothness": out.smoothness, "regulariser": out.regulariser}
+        # the depth net's health without ground truth: a flat, saturated disparity and a vanishing
+        # translation are how the short runs fail (experiments/results/make_train_cpu.md)
+        terms.update(disparity_health(disps[0][:, 1]))
+        terms["translation"] = torch.stack([pose[:, :3, 3].norm(dim=1) for pose in poses]).mean()
         self.log_dict({f"train/{k}": v.detach() for k, v in terms.items()}, on_step=True, on_epoch=False, batch_size=b)
         self.log("loss", total.detach(), prog_bar=True, logger=False, batch_size=b)
         # views for fusionvo.callbacks.ImagePanels (detached by Lightning's batch output)

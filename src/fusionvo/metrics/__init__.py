@@ -8,7 +8,13 @@ from fusionvo.metrics.conditions import (
     load_sections,
     rpe_by_condition,
 )
-from fusionvo.metrics.depth import DEPTH_METRIC_KEYS, DepthMetric, depth_errors_per_image, depth_metrics
+from fusionvo.metrics.depth import (
+    DEPTH_METRIC_KEYS,
+    DepthMetric,
+    depth_errors_per_image,
+    depth_metrics,
+    disparity_health,
+)
 from fusionvo.metrics.odometry import (
     ALIGNMENTS,
     SEGMENT_LENGTHS,
@@ -39,6 +45,7 @@ __all__ = [
     "condition_breakdown",
     "depth_errors_per_image",
     "depth_metrics",
+    "disparity_health",
     "kitti_odometry_metrics",
     "load_frame_conditions",
     "load_sections",

@@ -12,7 +12,7 @@ import numpy as np
 import torch
 import torchmetrics
 
-__all__ = ["DEPTH_METRIC_KEYS", "DepthMetric", "depth_errors_per_image", "depth_metrics"]
+__all__ = ["DEPTH_METRIC_KEYS", "DepthMetric", "depth_errors_per_image", "depth_metrics", "disparity_health"]
 
 #: abs rel, sq rel, RMSE (m), RMSE log, and the fractions with max(p/g, g/p) < 1.25, 1.25^2, 1.25^3.
 DEPTH_METRIC_KEYS: tuple[str, ...] = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
@@ -30,6 +30,28 @@ def _as_image_batch(x: torch.Tensor | np.ndarray, what: str) -> torch.Tensor:
             f"{what}: expected a depth map (H, W), (B, H, W) or (B, 1, H, W), got {tuple(x.shape)}"
         )
     return t
+
+
+def disparity_health(disp: torch.Tensor, saturation: float = 0.02) -> dict[str, torch.Tensor]:
+    """How much a depth net's sigmoid disparity still says, without ground truth (a training diagnostic).
+
+    A self-supervised depth net can collapse to a flat disparity pinned at the sigmoid's ends: then the
+    photometric gradient reaches it ``σ(1 − σ)`` times weaker (0.0099 at σ = 0.99, against 0.25 at 0.5)
+    and the depth stays flat (seen in fp32 runs: σ 0.99 with 1 % spatial variation).
+
+    Args:
+        disp: ``(B, 1, H, W)`` sigmoid disparity in ``[0, 1]``.
+        saturation: how close to 0 or 1 a pixel counts as saturated.
+
+    Returns:
+        scalars: ``disp_mean`` (mean σ), ``disp_cv`` (per-image spatial std / mean, averaged over the
+        batch: ~0 is a flat depth) and ``disp_saturated`` (share of pixels with σ within ``saturation``
+        of 0 or 1).
+    """
+    d = disp.detach().float().flatten(1)
+    per_image_cv = d.std(dim=1, unbiased=False) / d.mean(dim=1).clamp(min=1e-12)
+    saturated = ((d < saturation) | (d > 1.0 - saturation)).float().mean()
+    return {"disp_mean": d.mean(), "disp_cv": per_image_cv.mean(), "disp_saturated": saturated}
 
 
 def depth_errors_per_image(
