@@ -9,6 +9,7 @@ results), or for a failed job by :meth:`RunRecord.failed`; :func:`completed_reco
 from __future__ import annotations
 
 import json
+import logging
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
@@ -19,6 +20,7 @@ from omegaconf import DictConfig
 
 from fusionvo.utils.run_files import METRICS_FILE, json_safe, write_metrics_json
 
+log = logging.getLogger("fusionvo.train")  # the run's own log: train.log and the console
 # keys of a finished job's record that are left out when there is nothing to say (no depth GT, no test)
 OPTIONAL_KEYS = ("test_depth", "test_conditions", "baseline_straight_conditions")
 # a failed job's record: the header, the error, and nothing measured
@@ -107,6 +109,13 @@ class RunRecord:
             raise ValueError(f"a run record is a JSON object, got {type(data).__name__}")
         return cls(**{f.name: data[f.name] for f in fields(cls) if f.name in data})
 
+    def add_fit(self, trainer_cfg: Mapping[str, Any], steps: int, seconds: float, resumed_from_step: int | None) -> None:
+        """The fit's figures; a fit that ended before ``trainer.max_steps`` says so (a warning, ``cut_short``)."""
+        self.train_seconds, self.train_steps, self.resumed_from_step = seconds, steps, resumed_from_step
+        self.cut_short = cut_short_note(trainer_cfg, steps)
+        if self.cut_short:
+            log.warning(self.cut_short)
+
     def write(self, run_dir: str | Path) -> Path:
         """Write ``<run_dir>/metrics.json`` (atomically)."""
         return write_metrics_json(run_dir, self.to_dict())
@@ -169,10 +178,20 @@ def interrupted_checkpoint(cfg: DictConfig) -> Path | None:
     return last
 
 
-def keep_curve_before(run_dir: str | Path, step: int) -> list[Path]:
-    """Before a fit resumes at ``step`` in ``run_dir``: move each ``metrics.csv`` under it (the CSV logger
-    deletes its file when it starts) to ``metrics.before_step_<step>.csv``, keeping the rows of the steps
-    before ``step`` (the resumed fit logs the later ones again). Returns the kept files."""
+def prepare_resume(run_dir: str | Path, ckpt: Path, keep_curve: bool = True) -> int:
+    """Before a fit resumes from ``ckpt`` in ``run_dir``: its step; with ``keep_curve`` (rank zero) each
+    ``metrics.csv`` under ``run_dir`` (the CSV logger deletes its file when it starts) moves to
+    ``metrics.before_step_<step>.csv`` with the rows before that step (the resumed fit logs the later ones)."""
+    import torch
+
+    step = int(torch.load(ckpt, map_location="cpu", weights_only=False)["global_step"])
+    kept = _keep_curve_before(Path(run_dir), step) if keep_curve else []
+    log.info("resume_interrupted: going on from %s (step %d); the curve before it: %s", ckpt, step,
+             ", ".join(str(p.relative_to(run_dir)) for p in kept) or "none")
+    return step
+
+
+def _keep_curve_before(run_dir: Path, step: int) -> list[Path]:
     import csv
 
     kept = []

@@ -40,9 +40,8 @@ from fusionvo.config_checks import ConfigError, check_overrides, validate_config
 from fusionvo.run_record import (
     RunRecord,
     completed_record,
-    cut_short_note,
     interrupted_checkpoint,
-    keep_curve_before,
+    prepare_resume,
     print_results,
 )
 from fusionvo.utils.cli import CONF_DIR, is_multirun, is_rank_zero, one_line_errors, run_job
@@ -61,18 +60,12 @@ def train(cfg: DictConfig, resume_from: Path | None = None) -> RunRecord:
             (:func:`~fusionvo.run_record.interrupted_checkpoint`): the fit goes on from it.
     """
     import lightning.pytorch as pl
-    import torch
     from hydra.utils import instantiate
 
     from fusionvo.utils.run_files import write_resolved_config
 
     run_dir = Path(cfg.paths.output_dir)
-    resumed_step = None
-    if resume_from is not None:
-        resumed_step = int(torch.load(resume_from, map_location="cpu", weights_only=False)["global_step"])
-        kept = keep_curve_before(run_dir, resumed_step) if is_rank_zero() else []
-        log.info("resume_interrupted: going on from %s (step %d); the curve before it: %s", resume_from,
-                 resumed_step, ", ".join(str(p.relative_to(run_dir)) for p in kept) or "none")
+    resumed_step = None if resume_from is None else prepare_resume(run_dir, resume_from, keep_curve=is_rank_zero())
     configure_cpu_allocator(cfg)
     pl.seed_everything(cfg.seed, workers=True)
     datamodule = instantiate(cfg.data)
@@ -90,12 +83,7 @@ def train(cfg: DictConfig, resume_from: Path | None = None) -> RunRecord:
     if cfg.get("train", True):
         started = time.perf_counter()
         trainer.fit(system, datamodule=datamodule, ckpt_path=resume_from or cfg.get("ckpt_path"))
-        record.resumed_from_step = resumed_step
-        record.train_seconds = time.perf_counter() - started
-        record.train_steps = int(trainer.global_step)
-        record.cut_short = cut_short_note(cfg.trainer, record.train_steps)
-        if record.cut_short:
-            log.warning(record.cut_short)
+        record.add_fit(cfg.trainer, int(trainer.global_step), time.perf_counter() - started, resumed_step)
         record.checkpoint = tested_checkpoint(trainer)
     record.best_val = system.best_val
     if cfg.get("test", True):
