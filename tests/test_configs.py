@@ -146,6 +146,7 @@ def test_paper_kitti_holds_the_papers_numbers(tmp_path: Path) -> None:
     assert cfg.fusion.name == "mlf" and cfg.fusion.pose_net.threshold == 0.02
     assert cfg.model.detach_pose_disp is False
     assert cfg.model.exchange_lr_scale is None  # the paper's one learning rate for the CE γ too
+    assert (cfg.model.min_depth, cfg.model.loss.min_depth, cfg.model.max_depth) == (0.1, 0.1, 100.0)  # Monodepth2's
     assert cfg.experiment_name == "paper_kitti"
 
 
@@ -160,6 +161,8 @@ def test_fusion_study_is_a_multirun_over_the_six_fusions_the_ablation_and_the_or
     assert set(rows) <= set(options("variant"))
     assert cfg.experiment_name == "fusion_study"
     assert cfg.data.height == 64 and cfg.model.scheduler_interval == "step"  # the synthetic_quick base
+    # the CPU recipe's depth floor reaches the loss, and the depth start that every variant loads has it too
+    assert cfg.model.min_depth == cfg.model.loss.min_depth == 0.01
     # the same step budget for every variant: make train's time guard does not cut the slower nets
     assert cfg.trainer.max_steps == 700 and cfg.trainer.max_time is None
 

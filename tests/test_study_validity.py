@@ -175,6 +175,24 @@ def test_a_mismatched_depth_init_is_one_error_naming_the_key(tiny_dataset: Path,
         validate_config(missing)
 
 
+def test_a_start_trained_in_another_depth_range_is_one_error_naming_both(tiny_dataset: Path, tmp_path: Path) -> None:
+    """A start's sigmoid disparity means a depth only within the range it was trained in (and its
+    translations are in those units): loading it into a run of another ``model.min_depth`` is refused."""
+    ckpt = _one_step_checkpoint(tiny_dataset, tmp_path / "pretrain")  # model.min_depth 0.1
+    for key in ("depth_init", "pose_init"):
+        overrides = [*tiny_train_overrides(tiny_dataset), "fusion=mlf", f"model.{key}={ckpt}", "model.min_depth=0.01"]
+        with pytest.raises(ValueError, match=rf"model\.{key}=.*trained with min_depth=0\.1, max_depth=100\.0; "
+                                             r"this run has model\.min_depth=0\.01, model\.max_depth=100\.0"):
+            build_system(compose_train(overrides, run_dir=tmp_path / key))
+    # the same range loads; a bare state dict, which records none, loads too
+    build_system(compose_train([*tiny_train_overrides(tiny_dataset), "fusion=mlf", f"model.depth_init={ckpt}",
+                                f"model.pose_init={ckpt}"], run_dir=tmp_path / "same"))
+    bare = tmp_path / "bare.ckpt"
+    torch.save({"state_dict": torch.load(ckpt, map_location="cpu", weights_only=False)["state_dict"]}, bare)
+    build_system(compose_train([*tiny_train_overrides(tiny_dataset), "fusion=mlf", f"model.depth_init={bare}",
+                                "model.min_depth=0.01"], run_dir=tmp_path / "bare"))
+
+
 def _rgb_pose_checkpoint(path: Path, name: str = "rgb") -> dict[str, torch.Tensor]:
     """A checkpoint file holding a trained-looking RGB pose net (random weights and BN statistics)."""
     torch.manual_seed(3)

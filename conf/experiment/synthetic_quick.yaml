@@ -52,6 +52,12 @@ model:
   # mlf: its channel-exchange γ learn at 3e-3. Adam moves a weight ~lr per step, so at 3e-4 no γ can
   # fall from 1 to the 0.02 threshold in 700 steps and nothing is ever exchanged (0 % in runs G1-G8).
   exchange_lr_scale: 30
+  # The depth range's floor (the paper's 0.1 in experiment=paper_kitti). A fresh net's sigmoid disparity
+  # sits near 0.5, i.e. depth ~2 x min_depth, and its translations near 0.001; this scene needs
+  # |t| / depth ~0.07. At 0.1 the depth can shrink only 2x: in fp32 it runs onto the floor and stays
+  # flat (test abs_rel 0.559, 0 % exchanged); at 0.01 it has 20x of room and is learned (0.282 and 0.281,
+  # 80-82 % exchanged, two seeds). experiments/results/fp32_depth_cpu.md.
+  min_depth: 0.01
   # validate, select and test the average of the last few dozen steps: single checkpoints of such a
   # short run swing (val t_rel 10 -> 26 -> 14 % over 180 steps without it)
   ema_decay: 0.99

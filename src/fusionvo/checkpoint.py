@@ -15,6 +15,7 @@ Loading needs neither Lightning nor the training code.
 
 from __future__ import annotations
 
+import math
 import pickle
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -195,27 +196,47 @@ def _prefixed(state: Mapping[str, torch.Tensor], prefix: str, where: str, expect
     return own
 
 
-def load_depth_init(depth_net: nn.Module, path: str | Path) -> Path:
+def check_depth_range(checkpoint: Mapping[str, Any], depth_range: tuple[float, float] | None, where: str) -> None:
+    """One error when a start was trained in another ``(min_depth, max_depth)`` than the run's: its sigmoid
+    disparity would stand for other depths (and its translations for another scale). A checkpoint that
+    records no range (a bare state dict) passes."""
+    if depth_range is None:
+        return
+    recorded = {**(checkpoint.get("hyper_parameters") or {}), **(checkpoint.get(META_KEY) or {})}
+    trained = (recorded.get("min_depth"), recorded.get("max_depth"))
+    if None in trained:
+        return
+    if not all(math.isclose(float(a), float(b), rel_tol=1e-6) for a, b in zip(trained, depth_range)):
+        raise ValueError(f"{where}: trained with min_depth={float(trained[0])}, max_depth={float(trained[1])}; this "
+                         f"run has model.min_depth={depth_range[0]}, model.max_depth={depth_range[1]} (set them to "
+                         f"the checkpoint's, or train a start with this run's)")
+
+
+def load_depth_init(depth_net: nn.Module, path: str | Path, depth_range: tuple[float, float] | None = None) -> Path:
     """Start ``depth_net`` from the depth weights of a fusionvo or Lightning checkpoint (``model.depth_init``).
 
     The evaluated weights are taken: the EMA average of a full training checkpoint when it has one,
     else its ``state_dict``. Every ``depth_net.*`` key must match ``depth_net`` (one error naming the
-    first missing, unexpected or mis-shaped key); the pose net's keys are ignored.
+    first missing, unexpected or mis-shaped key); the pose net's keys are ignored. With ``depth_range``
+    (the run's ``(min_depth, max_depth)``), a checkpoint trained in another range is one error too.
     """
-    _, state, where = _evaluated_weights(path, "model.depth_init")
+    checkpoint, state, where = _evaluated_weights(path, "model.depth_init")
+    check_depth_range(checkpoint, depth_range, where)
     load_state_strict(depth_net, _prefixed(state, NET_PREFIXES[0], where), where)
     return Path(path)
 
 
-def load_pose_init(pose_net: PoseNet, path: str | Path) -> list[str]:
+def load_pose_init(pose_net: PoseNet, path: str | Path, depth_range: tuple[float, float] | None = None) -> list[str]:
     """Start ``pose_net``'s trunks (and regressors of the same shape) from the RGB pose net of a fusionvo or
     Lightning checkpoint (``model.pose_init``; e.g. the study's depth start); return the started modules.
 
     The evaluated weights are taken, as for :func:`load_depth_init`. The checkpoint's pose net must be an
     ``rgb`` one (``pose_net.encoder.*`` and ``pose_net.regressor.*``); any other is one error naming it.
-    How each variant's trunks start: :func:`fusionvo.models.start_from_rgb_pose`.
+    How each variant's trunks start: :func:`fusionvo.models.start_from_rgb_pose`. ``depth_range``: as for
+    :func:`load_depth_init` (the start's translations are in its depth net's units).
     """
     checkpoint, state, where = _evaluated_weights(path, "model.pose_init")
+    check_depth_range(checkpoint, depth_range, where)
     name = ((checkpoint.get(META_KEY) or {}).get("pose_net") or {}).get("name")
     if name is not None and name != "rgb":
         raise ValueError(f"{where}: its pose net is {name!r}; a pose start must be an 'rgb' pose net")

@@ -89,9 +89,9 @@ class FusionVOSystem(EvaluationSteps, pl.LightningModule):
         check_lr_scales(pose_lr_scale, exchange_lr_scale)
         compile_targets = _compile_targets(compile)
         if depth_init is not None:
-            load_depth_init(depth_net, depth_init)
+            load_depth_init(depth_net, depth_init, (min_depth, max_depth))
         if pose_init is not None:
-            load_pose_init(pose_net, pose_init)
+            load_pose_init(pose_net, pose_init, (min_depth, max_depth))
         self.save_hyperparameters(ignore=["depth_net", "pose_net", "loss", "optimizer", "scheduler"])
         if channels_last:  # in place: the Parameter objects stay, so optimisers and checkpoints are unaffected
             depth_net.to(memory_format=torch.channels_last)
