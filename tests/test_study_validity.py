@@ -281,7 +281,25 @@ def test_depth_to_disp_inverts_disp_to_depth() -> None:
     assert depth_to_disp(torch.tensor([0.0, 1e6]), 0.1, 100.0).tolist() == [0.0, 0.0]  # invalid, beyond max
 
 
-def test_ground_truth_depth_source_feeds_the_true_disparity(tiny_dataset: Path, tmp_path: Path) -> None:
+def _median(x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """Per image ``(B,)``: the median of ``x (B, 1, H, W)`` over ``valid``."""
+    return torch.where(valid, x, torch.nan).flatten(-3).nanmedian(dim=-1).values
+
+
+def test_the_oracle_is_the_true_depth_at_the_depth_nets_scale() -> None:
+    from fusionvo.inference import oracle_disparity
+
+    truth = torch.tensor([[1.0, 2.0], [4.0, 0.0]]).reshape(1, 1, 2, 2)  # metres; one invalid pixel
+    predicted = depth_to_disp(torch.full((1, 1, 2, 2), 0.05), 0.01, 100.0)  # a fresh net's flat 5 cm
+    oracle = disp_to_depth(oracle_disparity(truth, predicted, 0.01, 100.0), 0.01, 100.0)[1]
+    # median of the valid truth is 2 m, of the prediction there 0.05: the truth x 0.025, the invalid pixel at max_depth
+    torch.testing.assert_close(oracle, torch.tensor([[0.025, 0.05], [0.1, 100.0]]).reshape(1, 1, 2, 2), rtol=1e-5, atol=0)
+    # an image with no valid pixel stays all invalid, and the image beside it keeps its own scale
+    both = oracle_disparity(torch.cat([truth, torch.zeros_like(truth)]), predicted.repeat(2, 1, 1, 1), 0.01, 100.0)
+    assert both[1].eq(0).all() and torch.equal(both[:1], oracle_disparity(truth, predicted, 0.01, 100.0))
+
+
+def test_ground_truth_depth_source_feeds_the_true_depth_at_the_predicted_scale(tiny_dataset: Path, tmp_path: Path) -> None:
     from hydra.utils import instantiate
 
     from fusionvo.data.datamodule import finish_train_batch
@@ -295,23 +313,37 @@ def test_ground_truth_depth_source_feeds_the_true_disparity(tiny_dataset: Path, 
     batch = finish_train_batch(next(iter(datamodule.train_dataloader())))
     assert batch["depth_gt"].shape == (2, 3, 1, *TINY_SIZE) and bool((batch["depth_gt"] > 0).any())
     system = build_system(cfg)
+    depth_range = (system.hparams.min_depth, system.hparams.max_depth)
     seen = {}
 
     def capture(module, args, kwargs):
         seen["disp_target"], seen["disp_source"] = args[2], args[3]
 
+    def check(fed: torch.Tensor, truth: torch.Tensor, predicted_disp: torch.Tensor) -> None:
+        """``fed``: what the pose net got for frames of true depth ``truth`` and predicted ``predicted_disp``."""
+        fed_depth = disp_to_depth(fed, *depth_range)[1]
+        predicted = disp_to_depth(predicted_disp, *depth_range)[1]
+        valid = truth > 0  # the sky has no depth: it is fed as max_depth
+        assert valid.float().mean() > 0.5 and bool(fed[~valid].eq(0).all())
+        # the truth times one factor per image that gives it the depth net's median, in the net's range
+        factor = (_median(predicted, valid) / _median(truth, valid))[:, None, None, None]
+        expected = (truth * factor).clamp(*depth_range)
+        torch.testing.assert_close(fed_depth[valid], expected[valid], rtol=1e-4, atol=0)
+        torch.testing.assert_close(_median(fed_depth, valid), _median(predicted, valid), rtol=1e-4, atol=0)
+        assert bool((factor < 0.1).all())  # a fresh net's depth is ~2 x min_depth: far from metres
+
     system.pose_net.register_forward_pre_hook(capture, with_kwargs=True)
-    system.snippet_poses(batch, system.predict_disparities(batch["frames_aug"])[0])
-    truth = depth_to_disp(batch["depth_gt"], 0.1, 100.0)
-    torch.testing.assert_close(seen["disp_target"], truth[:, 1].repeat(2, 1, 1, 1), rtol=0, atol=0)
-    torch.testing.assert_close(seen["disp_source"], torch.cat([truth[:, 0], truth[:, 2]]), rtol=0, atol=0)
-    # evaluation pairs use the truth of frames t and t+1
+    disp = system.predict_disparities(batch["frames_aug"])[0].detach()
+    system.snippet_poses(batch, disp)
+    check(seen["disp_target"], batch["depth_gt"][:, 1].repeat(2, 1, 1, 1), disp[:, 1].repeat(2, 1, 1, 1))
+    check(seen["disp_source"], torch.cat([batch["depth_gt"][:, 0], batch["depth_gt"][:, 2]]),
+          torch.cat([disp[:, 0], disp[:, 2]]))
+    # evaluation pairs use the truth of frames t and t+1, at the scale of their own disparities
     pairs = next(iter(datamodule.val_dataloader()))
     with torch.no_grad():
-        system.eval()._eval_step(pairs, None, None)
-    expected = depth_to_disp(torch.stack([pairs["depth_gt"], pairs["depth_gt_next"]], 1), 0.1, 100.0)
-    torch.testing.assert_close(seen["disp_target"], expected[:, 0], rtol=0, atol=0)
-    torch.testing.assert_close(seen["disp_source"], expected[:, 1], rtol=0, atol=0)
+        pair_disp = system.eval()._eval_step(pairs, None, None)
+    check(seen["disp_target"], pairs["depth_gt"], pair_disp[:, 0])
+    check(seen["disp_source"], pairs["depth_gt_next"], pair_disp[:, 1])
 
 
 def test_ground_truth_depth_source_without_depth_is_a_clear_error(tiny_dataset: Path, tmp_path: Path) -> None:

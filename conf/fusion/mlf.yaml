@@ -4,7 +4,7 @@ name: mlf
 # λ3 of L = Lp + λ1 Lgc + λ2 Ls + λ3 Lr (the paper: 2e-5); α is model.loss.alpha
 lambda_reg: 2.0e-5
 # what the depth stream sees: predicted (the depth net's disparity) or ground_truth (the data's true
-# depth as the same normalised disparity: the oracle bound; needs data.train_depth=true)
+# depth, median-scaled per image to the depth net's, as its disparity: the oracle bound; needs data.train_depth=true)
 depth_source: predicted
 pose_net:
   _target_: fusionvo.models.build_pose_net

@@ -3,7 +3,7 @@ name: rgb
 # λ3 of the channel-exchange regulariser: only the mlf net has exchangeable BN scales.
 lambda_reg: 0.0
 # what the depth stream sees: predicted (the depth net's disparity) or ground_truth (the data's true
-# depth as the same normalised disparity: the oracle bound; needs data.train_depth=true)
+# depth, median-scaled per image to the depth net's, as its disparity: the oracle bound; needs data.train_depth=true)
 depth_source: predicted
 pose_net:
   _target_: fusionvo.models.build_pose_net

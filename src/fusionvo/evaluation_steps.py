@@ -13,7 +13,7 @@ from typing import Any
 import torch
 
 from fusionvo.geometry import disp_to_depth
-from fusionvo.inference import consecutive_pairs, infer_pairs, true_disparity
+from fusionvo.inference import DepthOracle, consecutive_pairs, infer_pairs, true_depth
 from fusionvo.metrics import DepthMetric, OdometryMetric, condition_breakdown, odometry_metric_of
 from fusionvo.models import exchange_summary
 
@@ -49,12 +49,12 @@ class EvaluationSteps:
 
     def _eval_step(self, batch: dict[str, Any], odometry: OdometryMetric | None, depth: DepthMetric | None) -> Any:
         # pairs (t, t+1) through fusionvo.inference, the pipeline fusionvo.odometry runs too
-        pose_disp = None
+        oracle = None
         if self.hparams.depth_source == "ground_truth":
-            keys = ("depth_gt", "depth_gt_next")
-            pose_disp = true_disparity(batch, keys, self.hparams.min_depth, self.hparams.max_depth)
+            truth = true_depth(batch, ("depth_gt", "depth_gt_next"))
+            oracle = DepthOracle(truth, self.hparams.min_depth, self.hparams.max_depth)
         consecutive = consecutive_pairs(batch["seq_id"], batch["index"])
-        disp, motions = infer_pairs(self.depth_net, self.pose_net, batch["frames"], consecutive, pose_disp)
+        disp, motions = infer_pairs(self.depth_net, self.pose_net, batch["frames"], consecutive, oracle)
         if odometry is not None:
             odometry.update(batch["seq_id"], batch["index"], motions)
         if depth is not None and batch.get("depth_gt") is not None:

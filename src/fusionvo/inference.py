@@ -17,7 +17,7 @@ from typing import Any, NamedTuple
 import torch
 from torch import nn
 
-from fusionvo.geometry import depth_to_disp, invert_transform, pose_vec_to_mat
+from fusionvo.geometry import depth_to_disp, disp_to_depth, invert_transform, pose_vec_to_mat
 
 
 class ClipInference(NamedTuple):
@@ -26,6 +26,19 @@ class ClipInference(NamedTuple):
 
     disp: torch.Tensor
     motions: torch.Tensor
+
+
+class DepthOracle(NamedTuple):
+    """The true depth ``depth`` ``(..., 1, H, W)`` (metres, 0 = invalid) of the frames the depth net sees, and
+    the run's depth range: the pose net's depth input with ``fusion.depth_source=ground_truth``."""
+
+    depth: torch.Tensor
+    min_depth: float
+    max_depth: float
+
+    def disparity(self, disp: torch.Tensor) -> torch.Tensor:
+        """:func:`oracle_disparity` at the scale of the depth net's disparities ``disp`` of the same frames."""
+        return oracle_disparity(self.depth, disp, self.min_depth, self.max_depth)
 
 
 class PairInference(NamedTuple):
@@ -63,15 +76,15 @@ def infer_clip(
     pose_net: nn.Module,
     frames: torch.Tensor,
     known_disp: torch.Tensor | None = None,
-    pose_disp: torch.Tensor | None = None,
+    oracle: DepthOracle | None = None,
 ) -> ClipInference:
     """Consecutive frames ``(F, 3, H, W)`` (F ≥ 2): disparities and the motions of the F-1 pairs.
 
     Args:
         known_disp: ``(K, 1, H, W)`` disparities of the first K frames, already computed (the last
             frame of the previous clip): the depth net runs on the other F-K frames only.
-        pose_disp: ``(F, 1, H, W)`` disparities to feed the pose net instead of the depth net's (the
-            ground-truth depth source); the returned ``disp`` is still the depth net's.
+        oracle: the true depth ``(F, 1, H, W)`` of the frames, fed to the pose net instead of the depth
+            net's disparities (the ground-truth depth source); the returned ``disp`` is still the depth net's.
     """
     if frames.shape[0] < 2:
         raise ValueError(f"a clip needs at least 2 frames for one pair, got {frames.shape[0]}")
@@ -79,7 +92,7 @@ def infer_clip(
     disp = frame_disparities(depth_net, frames[known:])
     if known_disp is not None:
         disp = torch.cat([known_disp.float(), disp])
-    feed = disp if pose_disp is None else pose_disp
+    feed = disp if oracle is None else oracle.disparity(disp)
     return ClipInference(disp, pair_motions(pose_net, frames[:-1], frames[1:], feed[:-1], feed[1:]))
 
 
@@ -103,29 +116,28 @@ def infer_pairs(
     pose_net: nn.Module,
     frames: torch.Tensor,
     consecutive: bool,
-    pose_disp: torch.Tensor | None = None,
+    oracle: DepthOracle | None = None,
 ) -> PairInference:
     """A batch of pairs ``frames (B, 2, 3, H, W)`` (t, t+1): disparities and motions ``M_t``.
 
     ``consecutive`` pairs (see :func:`consecutive_pairs`) run as one clip of B+1 frames
-    (:func:`infer_clip`), others with the depth net on all 2B frames. ``pose_disp``: ``(B, 2, 1, H, W)``
-    disparities for the pose net instead of the depth net's (the ground-truth depth source).
+    (:func:`infer_clip`), others with the depth net on all 2B frames. ``oracle``: the true depth
+    ``(B, 2, 1, H, W)`` of the pairs, fed to the pose net instead of the depth net's (the ground-truth depth source).
     """
     if consecutive:
         clip = infer_clip(
             depth_net, pose_net, torch.cat([frames[:, 0], frames[-1:, 1]]),
-            pose_disp=None if pose_disp is None else torch.cat([pose_disp[:, 0], pose_disp[-1:, 1]]),
+            oracle=None if oracle is None else oracle._replace(depth=torch.cat([oracle.depth[:, 0], oracle.depth[-1:, 1]])),
         )  # fmt: skip
         return PairInference(torch.stack([clip.disp[:-1], clip.disp[1:]], dim=1), clip.motions)
     disp = pair_disparities(depth_net, frames, consecutive=False)
-    feed = disp if pose_disp is None else pose_disp
+    feed = disp if oracle is None else oracle.disparity(disp)
     return PairInference(disp, pair_motions(pose_net, frames[:, 0], frames[:, 1], feed[:, 0], feed[:, 1]))
 
 
-def true_disparity(batch: Mapping[str, Any], keys: Sequence[str], min_depth: float, max_depth: float) -> torch.Tensor:
-    """A batch's true depth as the depth net's sigmoid disparity ``(B, F, 1, H, W)``
-    (:func:`fusionvo.geometry.depth_to_disp`): what the pose net's depth stream gets with
-    ``fusion.depth_source=ground_truth``, the oracle bound.
+def true_depth(batch: Mapping[str, Any], keys: Sequence[str]) -> torch.Tensor:
+    """A batch's true depth ``(B, F, 1, H, W)`` float32 (metres, 0 = invalid): what the pose net's depth stream
+    gets, through :func:`oracle_disparity`, with ``fusion.depth_source=ground_truth`` (the oracle bound).
 
     Args:
         batch: holds ``keys``.
@@ -137,4 +149,28 @@ def true_disparity(batch: Mapping[str, Any], keys: Sequence[str], min_depth: flo
         raise ValueError(f"fusion.depth_source=ground_truth: the batch has no {missing[0]!r} (the data needs depth/ "
                          f"maps, data.load_depth=true and data.train_depth=true)")
     depth = batch[keys[0]] if len(keys) == 1 else torch.stack([batch[k] for k in keys], dim=1)
-    return depth_to_disp(depth.float(), min_depth, max_depth)
+    return depth.float()
+
+
+def oracle_disparity(depth: torch.Tensor, disp: torch.Tensor, min_depth: float, max_depth: float) -> torch.Tensor:
+    """The true depth at the depth net's scale, as its sigmoid disparity ``(..., 1, H, W)``: each image's truth
+    times ``median(predicted depth) / median(true depth)`` over its valid pixels (the evaluation's median
+    scaling, reversed), then :func:`fusionvo.geometry.depth_to_disp`.
+
+    The pose net's translations are trained in the depth net's units, and a monocular net's depth has a scale
+    of its own (~0.07 here, where the truth's median is metres): fed metric, the oracle would differ from the
+    predicted input in scale as well as shape (at ``min_depth`` 0.01 its disparity would be <= 0.01 where the
+    net's spans [0, 1]). Matched, the two differ only by the depth error that the evaluation measures. What
+    the scaled truth puts beyond the depth range is clamped to it, as the net's own output is.
+
+    Args:
+        depth: ``(..., 1, H, W)`` true depth, metres, 0 = invalid (:func:`true_depth`).
+        disp: ``(..., 1, H, W)`` the depth net's sigmoid disparities of the same frames (only their scale is
+            used, without gradient).
+    """
+    predicted = disp_to_depth(disp.detach().float(), min_depth, max_depth)[1]
+    valid = depth > 0
+    nan = torch.full_like(depth, float("nan"))
+    medians = [torch.where(valid, d, nan).flatten(-3).nanmedian(dim=-1).values for d in (predicted, depth)]
+    scale = (medians[0] / medians[1]).nan_to_num(1.0)  # an image with no valid pixel stays all invalid
+    return depth_to_disp(depth * scale[..., None, None, None], min_depth, max_depth)

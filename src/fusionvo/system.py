@@ -23,7 +23,7 @@ from torch import nn
 from fusionvo.checkpoint import EMA_KEY, load_depth_init, load_pose_init, nets_meta
 from fusionvo.evaluation_steps import ODOMETRY_KEYS, EvaluationSteps
 from fusionvo.geometry import pose_vec_to_mat
-from fusionvo.inference import infer_pairs, true_disparity
+from fusionvo.inference import infer_pairs, oracle_disparity, true_depth
 from fusionvo.losses import LossOutput, SelfSupervisedLoss
 from fusionvo.metrics import DepthMetric, OdometryMetric, disparity_health
 from fusionvo.optim import check_lr_scales, grouped_optimizer
@@ -51,7 +51,8 @@ class FusionVOSystem(EvaluationSteps, pl.LightningModule):
             multiples of the optimiser's (:func:`fusionvo.optim.grouped_optimizer`). Adam moves a weight
             ~lr per step, so a short run needs the second for any γ to reach the exchange threshold.
         depth_source: ``predicted`` (the depth net's disparity) or ``ground_truth`` (the data's true
-            depth as the same disparity; needs ``data.train_depth=true``): what the depth stream gets.
+            depth at the depth net's scale, :func:`fusionvo.inference.oracle_disparity`; needs
+            ``data.train_depth=true``): what the depth stream gets.
         depth_init: a checkpoint whose depth-net weights start the depth net (the study's shared start).
         pose_init: a checkpoint whose RGB pose net starts the pose net's trunks (and a regressor of the same
             shape): :func:`fusionvo.checkpoint.load_pose_init`; e.g. the depth start, whose pose net is ``rgb``.
@@ -161,7 +162,7 @@ class FusionVOSystem(EvaluationSteps, pl.LightningModule):
         """``[T_t→t−1, T_t→t+1]`` of a training snippet (``frames_aug`` ``(B, 3, 3, H, W)``) in one pose-net
         call, from its scale-0 disparities ``disp (B, 3, 1, H, W)`` or, with ``depth_source=ground_truth``, the truth."""
         if self.hparams.depth_source == "ground_truth":
-            disp = true_disparity(batch, ("depth_gt",), self.hparams.min_depth, self.hparams.max_depth)
+            disp = oracle_disparity(true_depth(batch, ("depth_gt",)), disp, self.hparams.min_depth, self.hparams.max_depth)
         elif self.hparams.detach_pose_disp:
             disp = disp.detach()
         frames = batch["frames_aug"]
