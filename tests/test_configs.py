@@ -163,6 +163,8 @@ def test_fusion_study_is_a_multirun_over_the_six_fusions_the_ablation_and_the_or
     assert cfg.data.height == 64 and cfg.model.scheduler_interval == "step"  # the synthetic_quick base
     # the CPU recipe's depth floor reaches the loss, and the depth start that every variant loads has it too
     assert cfg.model.min_depth == cfg.model.loss.min_depth == 0.01
+    # every variant's depth net learns from the photometric loss alone (the paper's end-to-end: paper_kitti)
+    assert cfg.model.detach_pose_disp is True
     # the same step budget for every variant: make train's time guard does not cut the slower nets
     assert cfg.trainer.max_steps == 700 and cfg.trainer.max_time is None
 
