@@ -346,26 +346,32 @@ def test_ground_truth_depth_source_feeds_the_true_depth_at_the_predicted_scale(t
     check(seen["disp_source"], pairs["depth_gt_next"], pair_disp[:, 1])
 
 
-@pytest.mark.parametrize("detach", [False, True])
-def test_detach_pose_disp_keeps_the_pose_nets_gradient_out_of_the_depth_net(tiny_dataset: Path, tmp_path: Path,
-                                                                            detach: bool) -> None:
+def test_detach_pose_disp_keeps_the_pose_nets_gradient_out_of_the_depth_net(tiny_dataset: Path, tmp_path: Path) -> None:
     from hydra.utils import instantiate
 
     from fusionvo.data.datamodule import finish_train_batch
 
-    cfg = compose_train([*tiny_train_overrides(tiny_dataset), "fusion=depth", f"model.detach_pose_disp={detach}"],
+    cfg = compose_train([*tiny_train_overrides(tiny_dataset), "fusion=depth", "model.detach_pose_disp=false"],
                         run_dir=tmp_path)
     datamodule = instantiate(cfg.data)
     datamodule.setup("fit")
     batch = finish_train_batch(next(iter(datamodule.train_dataloader())))
     system = build_system(cfg)
-    poses = system.snippet_poses(batch, system.predict_disparities(batch["frames_aug"])[0])
-    torch.stack(poses)[..., :3, 3].sum().backward()  # a loss on the translations alone
-    depth_grad = sum(float(p.grad.abs().sum()) for p in system.depth_net.parameters() if p.grad is not None)
-    pose_grad = sum(float(p.grad.abs().sum()) for p in system.pose_net.parameters() if p.grad is not None)
-    assert pose_grad > 0
-    # detached, the depth net learns from the photometric loss only; attached, the pose net pulls on it too
-    assert (depth_grad == 0) if detach else (depth_grad > 0)
+
+    def gradients(detach: bool) -> tuple[float, float]:
+        """|grad| summed over the depth net and the pose net of a loss on the translations alone."""
+        system.hparams.detach_pose_disp = detach
+        system.zero_grad(set_to_none=True)
+        poses = system.snippet_poses(batch, system.predict_disparities(batch["frames_aug"])[0])
+        torch.stack(poses)[..., :3, 3].sum().backward()
+        return tuple(sum(float(p.grad.abs().sum()) for p in net.parameters() if p.grad is not None)
+                     for net in (system.depth_net, system.pose_net))
+
+    attached, detached = gradients(False), gradients(True)
+    # attached, the pose net pulls on the depth net through its input; detached, the depth net learns from
+    # the photometric loss only
+    assert attached[0] > 0 and detached[0] == 0
+    assert attached[1] > 0 and detached[1] > 0
 
 
 def test_ground_truth_depth_source_without_depth_is_a_clear_error(tiny_dataset: Path, tmp_path: Path) -> None:
