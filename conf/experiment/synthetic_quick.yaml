@@ -61,8 +61,8 @@ model:
   # The pose net's depth input is detached: the depth net learns from the photometric loss alone (the
   # paper's end-to-end gradient stays in experiment=paper_kitti). From scratch the pose net's pull through
   # its depth input holds the disparity flat for ~450 of the 700 steps (fp32, mlf: val abs_rel 0.537 at
-  # step 139); detached it is 0.381 there, and the test gives t_rel 18.9 against 32.5, abs_rel 0.243
-  # against 0.282, 87 % exchanged. It also gives every variant's depth net the same training signal.
+  # step 139); detached it is 0.381 there, and the test gives t_rel 18.9/18.0 against 32.5/31.6, abs_rel
+  # 0.243/0.236 against 0.282/0.281 (two seeds). It also gives every variant's depth net the same signal.
   # experiments/results/fp32_depth_cpu.md (session 17).
   detach_pose_disp: true
   # validate, select and test the average of the last few dozen steps: single checkpoints of such a
