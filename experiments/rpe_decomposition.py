@@ -32,7 +32,12 @@ from pathlib import Path
 import numpy as np
 
 from fusionvo.metrics import kitti_odometry_metrics
-from fusionvo.metrics.conditions import CONDITIONS, load_frame_conditions, pair_conditions
+from fusionvo.metrics.conditions import (
+    CONDITIONS,
+    load_frame_conditions,
+    pair_conditions,
+    spread_by_condition,
+)
 from fusionvo.trajectory import invert_affine, load_kitti_poses, relative_poses
 from fusionvo.utils.run_files import straight_motion_trajectory
 
@@ -66,17 +71,6 @@ def decompose(pred: np.ndarray, gt: np.ndarray, frame_ids: np.ndarray | None = N
             "ratio": p_len / np.maximum(g_len, 1e-12), "frame": result.frame_ids[pair]}
 
 
-def ratio_by_condition(ratios: list[np.ndarray], conditions: list[np.ndarray]) -> dict[str, tuple[float, float, int]]:
-    """``{condition: (mean, CV, pairs)}`` of the step-length ratio, pooled over the sequences."""
-    ratio, condition = np.concatenate(ratios), np.concatenate(conditions)
-    out = {}
-    for kind in CONDITIONS:
-        r = ratio[condition == kind]
-        if len(r):
-            out[kind] = (float(r.mean()), float(r.std() / r.mean()), len(r))
-    return out
-
-
 def summarise(parts: list[dict[str, np.ndarray]]) -> dict[str, float]:
     """Pair-weighted means over the sequences (as the metrics average RPE), and the ratio's spread."""
     cat = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
@@ -87,7 +81,8 @@ def summarise(parts: list[dict[str, np.ndarray]]) -> dict[str, float]:
 
 def condition_table(runs: list[tuple[str, list[dict[str, np.ndarray]], list[np.ndarray]]]) -> str:
     """Markdown: per run, the step-length ratio's mean and CV in each condition."""
-    found = [(name, ratio_by_condition([p["ratio"] for p in parts], labels)) for name, parts, labels in runs]
+    found = [(name, spread_by_condition(np.concatenate([p["ratio"] for p in parts]), np.concatenate(labels)))
+             for name, parts, labels in runs]
     kinds = [k for k in CONDITIONS if any(k in cells for _, cells in found)]
     lines = ["| job | " + " | ".join(f"ratio mean / CV, {k}" for k in kinds) + " |",
              "|---|" + "---:|" * len(kinds)]

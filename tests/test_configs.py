@@ -295,4 +295,4 @@ def test_the_checkpoint_meta_comes_from_the_nets_own_arguments(tiny_dataset: Pat
     # positional and keyword construction record the same arguments
     from fusionvo.models import DepthNet
 
-    assert DepthNet(None).init_kwargs == DepthNet(pretrained=None).init_kwargs == {"pretrained": None}
+    assert DepthNet(None).init_kwargs == DepthNet(pretrained=None).init_kwargs == {"pretrained": None, "normalize_input": "fixed"}

@@ -158,6 +158,22 @@ def test_per_pair_normalisation_gives_a_darkened_pair_the_same_pose():
         # the fixed (x - 0.45) / 0.225 does not: its pose changes with the light
         change = (fixed(dark * rgb_t, dark * rgb_s) - fixed(rgb_t, rgb_s)).norm()
         assert change > 0.1 * fixed(rgb_t, rgb_s).norm()
+
+
+def test_per_image_normalisation_gives_a_darkened_image_the_same_depth():
+    net = _calibrate(DepthNet(normalize_input="per_image"), lambda n, step: n(_frames(seed=step)[0]))
+    image = _frames()[0]
+    dark = 0.04  # the synthetic set's low-light sections: 2.5-7 % of the light
+    with torch.no_grad():
+        lit, dimmed = net(image).disp, net(dark * image).disp
+        for a, b in zip(lit, dimmed):
+            torch.testing.assert_close(b, a, atol=1e-5, rtol=1e-4)
+        fixed = DepthNet().eval()
+        fixed.load_state_dict(net.state_dict())
+        # Monodepth2's fixed (x - 0.45) / 0.225 does not: its depth changes with the light
+        assert (fixed(dark * image).disp[0] - fixed(image).disp[0]).abs().mean() > 1e-3
+    with pytest.raises(ValueError, match=r"normalize_input must be one of \('fixed', 'per_image'\), got 'imagenet'"):
+        DepthNet(normalize_input="imagenet")
     with pytest.raises(ValueError, match="normalize_rgb must be one of .*got 'per_image'"):
         build_pose_net("rgb", height=H, width=W, normalize_rgb="per_image")
 

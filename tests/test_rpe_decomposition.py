@@ -87,3 +87,33 @@ def test_steps_shortened_in_a_low_light_section_show_in_its_ratio(tmp_path: Path
     l_mean, l_cv = map(float, low.split(" / "))
     assert l_mean == pytest.approx(0.5 * n_mean, abs=0.01) and n_cv < 0.01 and l_cv < 0.01
     assert 1.0 < n_mean < 1.2
+
+
+def test_the_depth_scale_per_image_is_the_predicted_over_the_true_median() -> None:
+    """experiments/depth_scale_by_condition.py: a depth net that predicts each image's truth times a known
+    factor reports that factor, in frame order, whatever order the batches come in."""
+    import torch
+
+    from fusionvo.geometry import depth_to_disp
+    from fusionvo.models import DepthOutput
+
+    script = load_experiment_script("depth_scale_by_condition")
+    factors = {0: [0.5, 1.0, 2.0], 1: [0.25, 0.75, 1.5]}
+    truth = torch.linspace(2.0, 60.0, 8 * 24).reshape(1, 1, 8, 24)
+
+    class ScaledTruth(torch.nn.Module):  # reads its factor off the image's first pixel
+        def forward(self, image: torch.Tensor) -> DepthOutput:
+            return DepthOutput(disp=[depth_to_disp(truth * image[:, :1, :1, :1], 0.01, 100.0)])
+
+    order = [(1, 2), (0, 0), (0, 2), (1, 0), (0, 1), (1, 1)]  # (sequence, frame), shuffled
+    batches = []
+    for pair in zip(order[::2], order[1::2]):
+        frames = torch.stack([torch.full((3, 3, 8, 24), factors[s][i]) for s, i in pair])
+        batches.append({"frames": frames, "depth_gt": truth.expand(2, -1, -1, -1),
+                        "seq_id": torch.tensor([s for s, _ in pair]), "index": torch.tensor([i for _, i in pair])})
+    scales = script.image_scales(ScaledTruth(), batches, 0.01, 100.0)
+    assert sorted(scales) == [0, 1]
+    for seq, expected in factors.items():
+        np.testing.assert_allclose(scales[seq], expected, rtol=1e-4)
+    with pytest.raises(ValueError, match="no depth_gt"):
+        script.image_scales(ScaledTruth(), [{k: v for k, v in batches[0].items() if k != "depth_gt"}], 0.01, 100.0)

@@ -193,6 +193,35 @@ def test_a_start_trained_in_another_depth_range_is_one_error_naming_both(tiny_da
                                 "model.min_depth=0.01"], run_dir=tmp_path / "bare"))
 
 
+def test_a_start_whose_depth_net_saw_other_inputs_is_one_error_naming_both(tiny_dataset: Path, tmp_path: Path) -> None:
+    """Weights trained on per-image standardised frames would see [0, 1]-range ones (and vice versa)."""
+    ckpt = _one_step_checkpoint(tiny_dataset, tmp_path / "pretrain")  # normalize_input fixed
+    overrides = [*tiny_train_overrides(tiny_dataset), "fusion=mlf", f"model.depth_init={ckpt}",
+                 "model.depth_net.normalize_input=per_image"]
+    with pytest.raises(ValueError, match=r"model\.depth_init=.*trained with normalize_input='fixed'; this run has "
+                                         r"model\.depth_net\.normalize_input='per_image'"):
+        build_system(compose_train(overrides, run_dir=tmp_path / "run"))
+
+
+def test_the_depth_input_option_at_its_default_keeps_recorded_hashes() -> None:
+    """``model.depth_net.normalize_input`` came after studies and depth starts were recorded: at ``fixed``
+    their config hash and the start's fingerprint are those of a config without the key."""
+    from omegaconf import open_dict
+
+    from fusionvo.study import compose_pretrain_config, depth_start_fingerprint
+    from fusionvo.utils.provenance import config_hash
+
+    cfg = compose_pretrain_config()
+    before = cfg.copy()
+    with open_dict(before):
+        del before.model.depth_net["normalize_input"]
+    assert depth_start_fingerprint(cfg) == depth_start_fingerprint(before)
+    assert config_hash(cfg) == config_hash(before)
+    other = compose_pretrain_config(["model.depth_net.normalize_input=per_image"])
+    assert depth_start_fingerprint(other) != depth_start_fingerprint(cfg)
+    assert config_hash(other) != config_hash(cfg)
+
+
 def _rgb_pose_checkpoint(path: Path, name: str = "rgb") -> dict[str, torch.Tensor]:
     """A checkpoint file holding a trained-looking RGB pose net (random weights and BN statistics)."""
     torch.manual_seed(3)

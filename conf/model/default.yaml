@@ -9,6 +9,10 @@ force_nan_steps: ${debug_nan_steps}
 depth_net:
   _target_: fusionvo.models.DepthNet
   pretrained: null         # local torchvision resnet18 .pth, never downloaded
+  # fixed: Monodepth2's (x - 0.45) / 0.225; per_image: each image by its own mean and std (a frame at a
+  # few per cent of the light looks to the net as a lit one; fusion.pose_net.normalize_rgb=per_pair is
+  # the pose nets' counterpart)
+  normalize_input: fixed
 loss:
   _target_: fusionvo.losses.SelfSupervisedLoss
   ssim_weight: 0.85

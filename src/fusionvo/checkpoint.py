@@ -212,16 +212,29 @@ def check_depth_range(checkpoint: Mapping[str, Any], depth_range: tuple[float, f
                          f"the checkpoint's, or train a start with this run's)")
 
 
+def check_depth_input(checkpoint: Mapping[str, Any], depth_net: nn.Module, where: str) -> None:
+    """One error when a start's depth net normalised its input otherwise than ``depth_net`` does: its weights
+    would see images of another range. A checkpoint that records none predates the option (``"fixed"``)."""
+    trained = ((checkpoint.get(META_KEY) or {}).get("depth_net") or {}).get("normalize_input", "fixed")
+    own = getattr(depth_net, "normalize_input", "fixed")
+    if trained != own:
+        raise ValueError(f"{where}: its depth net was trained with normalize_input={trained!r}; this run has "
+                         f"model.depth_net.normalize_input={own!r} (set it to the checkpoint's, or train a start "
+                         "with this run's)")
+
+
 def load_depth_init(depth_net: nn.Module, path: str | Path, depth_range: tuple[float, float] | None = None) -> Path:
     """Start ``depth_net`` from the depth weights of a fusionvo or Lightning checkpoint (``model.depth_init``).
 
     The evaluated weights are taken: the EMA average of a full training checkpoint when it has one,
     else its ``state_dict``. Every ``depth_net.*`` key must match ``depth_net`` (one error naming the
     first missing, unexpected or mis-shaped key); the pose net's keys are ignored. With ``depth_range``
-    (the run's ``(min_depth, max_depth)``), a checkpoint trained in another range is one error too.
+    (the run's ``(min_depth, max_depth)``), a checkpoint trained in another range is one error too, and
+    so is one whose depth net normalised its input otherwise (:func:`check_depth_input`).
     """
     checkpoint, state, where = _evaluated_weights(path, "model.depth_init")
     check_depth_range(checkpoint, depth_range, where)
+    check_depth_input(checkpoint, depth_net, where)
     load_state_strict(depth_net, _prefixed(state, NET_PREFIXES[0], where), where)
     return Path(path)
 

@@ -28,6 +28,7 @@ __all__ = [
     "load_sections",
     "pair_conditions",
     "rpe_by_condition",
+    "spread_by_condition",
 ]
 
 CONDITIONS: tuple[str, ...] = ("normal", "overexposed", "low_light", "repetitive")
@@ -175,6 +176,17 @@ def average_by_condition(per_seq: Mapping[str, Mapping[str, Mapping[str, float]]
         }
         table[condition]["pairs"] = int(pairs.sum())
     return table
+
+
+def spread_by_condition(values: np.ndarray, labels: np.ndarray) -> dict[str, tuple[float, float, int]]:
+    """``{condition: (mean, CV, count)}`` of a per-frame or per-pair quantity (CV = std / mean), for each
+    condition of :data:`CONDITIONS` that ``labels`` (same length as ``values``) holds."""
+    out = {}
+    for kind in CONDITIONS:
+        chosen = values[labels == kind]
+        if len(chosen):
+            out[kind] = (float(chosen.mean()), float(chosen.std() / chosen.mean()), len(chosen))
+    return out
 
 
 def condition_breakdown(

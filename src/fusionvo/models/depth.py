@@ -9,14 +9,14 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from fusionvo.models.normalise import normalise_fixed, standardise
 from fusionvo.models.recording import RecordsInitKwargs
 from fusionvo.models.resnet import FEATURE_CHANNELS, ResNetTrunk
 
 #: Decoder widths at strides 2, 4, 8, 16, 32 (Monodepth2's ``num_ch_dec``).
 DECODER_CHANNELS: tuple[int, ...] = (16, 32, 64, 128, 256)
 NUM_SCALES = 4
-# Monodepth2's input normalisation (applied inside the net; images arrive in [0, 1]).
-IMAGE_MEAN, IMAGE_STD = 0.45, 0.225
+INPUT_NORMALISATIONS = ("fixed", "per_image")
 
 
 @dataclass
@@ -91,10 +91,16 @@ class DepthNet(RecordsInitKwargs, nn.Module):
 
     Args:
         pretrained: local path of a torchvision ``resnet18`` state dict for the encoder, or ``None``.
+        normalize_input: ``"fixed"``: ``(x − 0.45) / 0.225`` (Monodepth2); ``"per_image"``: each image
+            standardised by its own mean and std, so an image at a few per cent of the light gives the
+            net the same input (:func:`fusionvo.models.normalise.standardise`).
     """
 
-    def __init__(self, pretrained: str | Path | None = None) -> None:
+    def __init__(self, pretrained: str | Path | None = None, normalize_input: str = "fixed") -> None:
         super().__init__()
+        if normalize_input not in INPUT_NORMALISATIONS:
+            raise ValueError(f"depth net normalize_input must be one of {INPUT_NORMALISATIONS}, got {normalize_input!r}")
+        self.normalize_input = normalize_input
         self.encoder = ResNetTrunk(frame_channels=(3,), pretrained=pretrained)
         self.decoder = DepthDecoder()
 
@@ -102,7 +108,8 @@ class DepthNet(RecordsInitKwargs, nn.Module):
         if image.dim() != 4 or image.shape[1] != 3:
             raise ValueError(f"depth net input must have shape (B, 3, H, W), got {tuple(image.shape)}")
         weight = self.encoder.conv1.weight
-        x = ((image - IMAGE_MEAN) / IMAGE_STD).to(weight.dtype)
+        x = standardise(image)[0] if self.normalize_input == "per_image" else normalise_fixed(image)
+        x = x.to(weight.dtype)
         if weight.is_contiguous(memory_format=torch.channels_last):
             x = x.contiguous(memory_format=torch.channels_last)
         disp = self.decoder(self.encoder(x))

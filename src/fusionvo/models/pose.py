@@ -21,6 +21,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from fusionvo.geometry import invert_transform, mat_to_pose_vec, pose_vec_to_mat
+from fusionvo.models.normalise import normalise_fixed, standardise
 from fusionvo.models.recording import RecordsInitKwargs
 from fusionvo.models.resnet import (
     FEATURE_CHANNELS,
@@ -34,10 +35,7 @@ from fusionvo.models.resnet import (
 ROTATIONS = ("axisangle", "euler")
 DEPTH_CHANNELS = (1, 3)
 EXCHANGE_CHOICES = ("paper", "release", "all", "none")
-RGB_MEAN, RGB_STD = 0.45, 0.225
 RGB_NORMALISATIONS = (True, False, "per_pair")
-# per_pair: the floor under a pair's std, so a black pair is not divided by zero (8-bit noise is ~1e-3)
-PAIR_STD_FLOOR = 1e-3
 HIDDEN = 512
 
 
@@ -54,16 +52,6 @@ class PoseRegressor(nn.Module):
         x = F.relu(self.fc1(x), inplace=True)
         x = F.relu(self.fc2(x), inplace=True)
         return self.fc3(x)
-
-
-def standardise_pair(first: torch.Tensor, second: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Both ``(B, 3, H, W)`` frames minus the pair's mean, over the pair's std (per sample, fp32 statistics).
-
-    A pair taken with a gain ``g`` on the light gives the same output (up to :data:`PAIR_STD_FLOOR`).
-    """
-    std, mean = torch.std_mean(torch.cat((first, second), 1).float(), dim=(1, 2, 3), keepdim=True)
-    scale = std.clamp_min(PAIR_STD_FLOOR)
-    return ((first - mean) / scale).to(first.dtype), ((second - mean) / scale).to(second.dtype)
 
 
 class PoseNet(RecordsInitKwargs, nn.Module):
@@ -154,9 +142,9 @@ class PoseNet(RecordsInitKwargs, nn.Module):
         """``(B, 3, H, W)`` ×2 → ``(B, 6, H, W)``, normalised as ``normalize_rgb`` says."""
         pair = self._pair_buffer(first, 6)  # filled in place: no concatenate-then-convert copies
         if self.normalize_rgb == "per_pair":
-            first, second = standardise_pair(first, second)
+            first, second = standardise(first, second)
         elif self.normalize_rgb:
-            first, second = (first - RGB_MEAN) / RGB_STD, (second - RGB_MEAN) / RGB_STD
+            first, second = normalise_fixed(first), normalise_fixed(second)
         pair[:, :3] = first
         pair[:, 3:] = second
         return pair

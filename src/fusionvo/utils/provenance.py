@@ -31,7 +31,7 @@ CONFIG_HASH_IGNORED: tuple[str, ...] = ("paths", "skip_completed", "skip_failed"
                                          *RESULT_NEUTRAL_KEYS)
 # Options added after runs were recorded, left out of the hashes while at their off value: a run that does
 # not use one learns what it learned before, so its recorded jobs and the cached depth start stay valid.
-INERT_WHEN_OFF: dict[str, Any] = {"model.pose_init": None}
+INERT_WHEN_OFF: dict[str, Any] = {"model.pose_init": None, "model.depth_net.normalize_input": "fixed"}
 _SOURCE = Path(__file__).resolve().parents[1]
 
 
