@@ -145,6 +145,7 @@ def test_paper_kitti_holds_the_papers_numbers(tmp_path: Path) -> None:
     assert (loss.lambda_gc, loss.lambda_smooth, loss.lambda_reg, loss.alpha) == (1e-2, 1e-3, 2e-5, 0.1)
     assert cfg.fusion.name == "mlf" and cfg.fusion.pose_net.threshold == 0.02
     assert cfg.model.detach_pose_disp is False
+    assert cfg.fusion.pose_net.normalize_rgb is True  # the paper's fixed (x - 0.45) / 0.225
     assert cfg.model.exchange_lr_scale is None  # the paper's one learning rate for the CE γ too
     assert (cfg.model.min_depth, cfg.model.loss.min_depth, cfg.model.max_depth) == (0.1, 0.1, 100.0)  # Monodepth2's
     assert cfg.experiment_name == "paper_kitti"
@@ -165,6 +166,9 @@ def test_fusion_study_is_a_multirun_over_the_six_fusions_the_ablation_and_the_or
     assert cfg.model.min_depth == cfg.model.loss.min_depth == 0.01
     # every variant's depth net learns from the photometric loss alone (the paper's end-to-end: paper_kitti)
     assert cfg.model.detach_pose_disp is True
+    # every RGB pose input is light-invariant (each pair by its own statistics), whichever variant
+    for row in rows:
+        assert compose_train(["experiment=fusion_study", f"variant={row}"], run_dir=tmp_path).fusion.pose_net.normalize_rgb == "per_pair"
     # the same step budget for every variant: make train's time guard does not cut the slower nets
     assert cfg.trainer.max_steps == 700 and cfg.trainer.max_time is None
 

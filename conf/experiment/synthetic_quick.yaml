@@ -28,6 +28,13 @@ fusion:
     # (f(a,b) - f(b,a))/2: from scratch, a plain pose net falls into one constant rotation that, with
     # the per-pixel minimum over t-1 and t+1, explains half the forward flow; this rules it out.
     antisymmetric: true
+    # Each RGB pair standardised by its own mean and std (the paper's fixed (x - 0.45) / 0.225 is kept in
+    # experiment=paper_kitti). The low-light sections keep 2.5-7 % of the light; through the fixed input
+    # the net sees them as a near-constant, low-contrast pair and shortens its steps there (step-length
+    # ratio 0.47 of the truth's). fp32 mlf from scratch, 700 steps, two seeds: test RPE t 0.292/0.298
+    # against 0.424/0.397 (low light 0.31/0.35 against 0.66/0.67), t_rel 17.4/14.3 against 18.9/18.0,
+    # every other metric better too. experiments/results/fp32_depth_cpu.md (session 18).
+    normalize_rgb: per_pair
 
 trainer:
   max_epochs: -1
