@@ -175,10 +175,17 @@ def test_a_mismatched_depth_init_is_one_error_naming_the_key(tiny_dataset: Path,
         validate_config(missing)
 
 
-def test_a_start_trained_in_another_depth_range_is_one_error_naming_both(tiny_dataset: Path, tmp_path: Path) -> None:
+def test_a_start_trained_in_another_depth_range_or_input_is_one_error_naming_both(tiny_dataset: Path, tmp_path: Path) -> None:
     """A start's sigmoid disparity means a depth only within the range it was trained in (and its
-    translations are in those units): loading it into a run of another ``model.min_depth`` is refused."""
-    ckpt = _one_step_checkpoint(tiny_dataset, tmp_path / "pretrain")  # model.min_depth 0.1
+    translations are in those units): loading it into a run of another ``model.min_depth`` is refused. So is
+    a depth start into a run whose depth net normalises its input otherwise: its weights would see images
+    of another range."""
+    ckpt = _one_step_checkpoint(tiny_dataset, tmp_path / "pretrain")  # model.min_depth 0.1, fixed input
+    overrides = [*tiny_train_overrides(tiny_dataset), "fusion=mlf", f"model.depth_init={ckpt}",
+                 "model.depth_net.normalize_input=per_image"]
+    with pytest.raises(ValueError, match=r"model\.depth_init=.*trained with normalize_input='fixed'; this run has "
+                                         r"model\.depth_net\.normalize_input='per_image'"):
+        build_system(compose_train(overrides, run_dir=tmp_path / "input"))
     for key in ("depth_init", "pose_init"):
         overrides = [*tiny_train_overrides(tiny_dataset), "fusion=mlf", f"model.{key}={ckpt}", "model.min_depth=0.01"]
         with pytest.raises(ValueError, match=rf"model\.{key}=.*trained with min_depth=0\.1, max_depth=100\.0; "
@@ -191,16 +198,6 @@ def test_a_start_trained_in_another_depth_range_is_one_error_naming_both(tiny_da
     torch.save({"state_dict": torch.load(ckpt, map_location="cpu", weights_only=False)["state_dict"]}, bare)
     build_system(compose_train([*tiny_train_overrides(tiny_dataset), "fusion=mlf", f"model.depth_init={bare}",
                                 "model.min_depth=0.01"], run_dir=tmp_path / "bare"))
-
-
-def test_a_start_whose_depth_net_saw_other_inputs_is_one_error_naming_both(tiny_dataset: Path, tmp_path: Path) -> None:
-    """Weights trained on per-image standardised frames would see [0, 1]-range ones (and vice versa)."""
-    ckpt = _one_step_checkpoint(tiny_dataset, tmp_path / "pretrain")  # normalize_input fixed
-    overrides = [*tiny_train_overrides(tiny_dataset), "fusion=mlf", f"model.depth_init={ckpt}",
-                 "model.depth_net.normalize_input=per_image"]
-    with pytest.raises(ValueError, match=r"model\.depth_init=.*trained with normalize_input='fixed'; this run has "
-                                         r"model\.depth_net\.normalize_input='per_image'"):
-        build_system(compose_train(overrides, run_dir=tmp_path / "run"))
 
 
 def test_the_depth_input_option_at_its_default_keeps_recorded_hashes() -> None:
