@@ -31,14 +31,14 @@ from omegaconf import OmegaConf
 from fusionvo.checkpoint import load_model_checkpoint
 from fusionvo.geometry import disp_to_depth
 from fusionvo.metrics.conditions import CONDITIONS, spread_by_condition
-
-MAX_DEPTH_M = 80.0  # the depth metric's cap
+from fusionvo.metrics.depth import median_scale, valid_depth
 
 
 def image_scales(depth_net: torch.nn.Module, loader, min_depth: float, max_depth: float) -> dict[int, np.ndarray]:
     """``{seq_id: (N,) k}``: median predicted over median true depth of each test image, in frame order.
 
-    The prediction is upsampled to the true depth's ``(H, W)`` first, as the depth metric does.
+    Valid pixels and medians are the depth metric's (:func:`fusionvo.metrics.depth.valid_depth`,
+    :func:`~fusionvo.metrics.depth.median_scale`); the prediction is at the true depth's size, as there.
     """
     found: dict[int, list[tuple[int, float]]] = {}
     with torch.no_grad():
@@ -47,10 +47,9 @@ def image_scales(depth_net: torch.nn.Module, loader, min_depth: float, max_depth
             if truth is None:
                 raise ValueError("the run's test split has no depth_gt: it needs data with depth/ maps")
             _, depth = disp_to_depth(depth_net(frames).disp[0], min_depth, max_depth)
-            depth = torch.nn.functional.interpolate(depth, size=truth.shape[-2:], mode="bilinear", align_corners=False)
             for b in range(frames.shape[0]):
-                valid = (truth[b] > 0) & (truth[b] <= MAX_DEPTH_M)
-                k = depth[b][valid].median() / truth[b][valid].median()
+                valid = valid_depth(truth[b])
+                k = 1.0 / median_scale(depth[b][valid], truth[b][valid])
                 found.setdefault(int(batch["seq_id"][b]), []).append((int(batch["index"][b]), float(k)))
     return {seq: np.array([k for _, k in sorted(pairs)]) for seq, pairs in found.items()}
 

@@ -54,6 +54,21 @@ def disparity_health(disp: torch.Tensor, saturation: float = 0.02) -> dict[str, 
     return {"disp_mean": d.mean(), "disp_cv": per_image_cv.mean(), "disp_saturated": saturated}
 
 
+def valid_depth(gt: torch.Tensor, min_depth: float = 1e-3, max_depth: float = 80.0) -> torch.Tensor:
+    """Bool mask of the ground-truth pixels the depth metrics use: depth in ``(min_depth, max_depth]``."""
+    return (gt > min_depth) & (gt <= max_depth)
+
+
+def median_scale(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+    """``median(gt) / median(pred)`` of one image's valid pixels (1-D each): the factor median scaling
+    puts on the prediction. ``quantile(0.5)`` averages the two middle values, like np.median
+    (torch.median does not)."""
+    median_pred = torch.quantile(pred, 0.5)
+    if not median_pred > 0:
+        raise ValueError(f"median predicted depth is {float(median_pred)}, expected > 0")
+    return torch.quantile(gt, 0.5) / median_pred
+
+
 def depth_errors_per_image(
     pred: torch.Tensor | np.ndarray,
     gt: torch.Tensor | np.ndarray,
@@ -84,16 +99,15 @@ def depth_errors_per_image(
     )
     valid_images = torch.zeros(len(p_all), dtype=torch.bool, device=p_all.device)
     for b in range(len(p_all)):  # per image: masks have different sizes
-        mask = (g_all[b] > min_depth) & (g_all[b] <= max_depth)
+        mask = valid_depth(g_all[b], min_depth, max_depth)
         if not mask.any():
             continue
         p, g = p_all[b][mask], g_all[b][mask]
         if median_scaling:
-            # quantile(0.5) averages the two middle values, like np.median (torch.median does not).
-            median_pred = torch.quantile(p, 0.5)
-            if not median_pred > 0:
-                raise ValueError(f"image {b}: median predicted depth is {float(median_pred)}, expected > 0")
-            p = p * (torch.quantile(g, 0.5) / median_pred)
+            try:
+                p = p * median_scale(p, g)
+            except ValueError as error:
+                raise ValueError(f"image {b}: {error}") from None
         p = p.clamp(min_depth, max_depth)
         ratio = torch.maximum(g / p, p / g)
         sq = (g - p) ** 2
