@@ -38,7 +38,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "benchmarks"))
 
 PAPER_SIZE, PAPER_BATCH = (192, 640), 12
-SMOKE_SIZE, SMOKE_BATCH = (64, 192), 2
+SMOKE_SIZE, SMOKE_BATCH = (64, 128), 2  # about the smallest the nets take (1/32 must be 2 pixels)
 PAPER_POSE_MS = 27.0  # MLF-VO, GTX 1080Ti
 
 
@@ -59,15 +59,19 @@ def environment(cuda: bool) -> dict:
 
 def training_steps(smoke: bool, steps: int) -> list[dict]:
     """Part 1: one row per (precision, model.compile), each in a fresh subprocess (its own peak memory and
-    cuDNN state). The smoke run compiles the loss only: compiling the nets takes minutes on 2 CPU cores."""
+    cuDNN state). The smoke run leaves the compiled row out and warms up one step, not two: on 2 CPU cores
+    without native bf16, inductor takes ~2 min for the loss alone and a bf16 step ~6 s, and
+    tests/test_compile.py checks ``model.compile``'s step already; the row is the same call with one
+    override more."""
     size, batch = (SMOKE_SIZE, SMOKE_BATCH) if smoke else (PAPER_SIZE, PAPER_BATCH)
-    compiled = "[loss]" if smoke else "true"
+    warmup = 1 if smoke else 2
+    settings = [("bf16", "false"), ("fp32", "false")] + ([] if smoke else [("bf16", "true")])
     rows = []
-    for precision, compile_value in (("bf16", "false"), ("fp32", "false"), ("bf16", compiled)):
+    for precision, compile_value in settings:
         overrides = ("tune_cpu_allocator=false", f"model.compile={compile_value}")
         code = (
             "import json, train_throughput as t; "
-            f"print(json.dumps(t.run_child('mlf', {size[0]}, {size[1]}, {precision!r}, {steps}, 2, batch={batch}, "
+            f"print(json.dumps(t.run_child('mlf', {size[0]}, {size[1]}, {precision!r}, {steps}, {warmup}, batch={batch}, "
             f"accelerator={'cpu' if smoke else 'gpu'!r}, overrides={overrides!r})))"
         )
         done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO / "benchmarks",

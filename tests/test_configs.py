@@ -208,8 +208,10 @@ def test_validate_config_accepts_the_tiny_run(tiny_dataset: Path, tmp_path: Path
 @pytest.mark.parametrize(
     "overrides,message",
     [
-        (["data.height=100"], "data.height=100: expected a positive multiple of 32"),
-        (["data.width=330"], "data.width=330: expected a positive multiple of 32"),
+        (["data.height=100"], "data.height=100: expected a multiple of 32, at least 64"),
+        (["data.width=330"], "data.width=330: expected a multiple of 32, at least 64"),
+        # a multiple of 32, but the depth decoder's padding needs 2 pixels at 1/32
+        (["data.height=32"], "data.height=32: expected a multiple of 32, at least 64"),
         (["data=kitti", "data.root=/nonexistent/kitti"], "data.root='/nonexistent/kitti': not a directory"),
         (["data=kitti"], "data.root is not set"),
         (["trainer.limit_val_batches=2"], "trainer.limit_val_batches=2"),

@@ -3,6 +3,7 @@ few minutes are not spent on a broken script. No GPU is needed or used."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import subprocess
 import sys
@@ -13,6 +14,13 @@ import torch
 
 REPO = Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "benchmarks" / "gpu_check.py"
+
+
+def _gpu_check():
+    spec = importlib.util.spec_from_file_location("gpu_check", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the refusal on a machine without CUDA")
@@ -34,10 +42,10 @@ def test_smoke_run_measures_every_part_and_writes_the_report(tmp_path: Path) -> 
     assert report["smoke"] is True
 
     steps = {(row["precision"], row["compile"]): row for row in report["train_step"]}
-    assert set(steps) == {("bf16", "false"), ("fp32", "false"), ("bf16", "[loss]")}
+    assert set(steps) == {("bf16", "false"), ("fp32", "false")}  # the compiled row is test_compile's
     for row in steps.values():
         assert "error" not in row, row.get("error")
-        assert row["batch"] == 2 and (row["height"], row["width"]) == (64, 192)
+        assert row["batch"] == 2 and (row["height"], row["width"]) == (64, 128)
         assert row["seconds_per_step"] > 0 and row["steps"] == 1
 
     inference = {row["precision"]: row for row in report["pose_inference"]}
@@ -56,4 +64,10 @@ def test_smoke_run_measures_every_part_and_writes_the_report(tmp_path: Path) -> 
     assert sorted(p.name for p in out.iterdir()) == [
         "gpu_check.json", "gpu_check.md", "paper_kitti_metrics.json", "paper_kitti_run.log"]
     text = (out / "gpu_check.md").read_text()
-    assert "smoke run on CPU" in text and "## End to end" in text and "| bf16 | false | 64x192 | 2 |" in text and "| bf16 | [loss] | 64x192 | 2 |" in text
+    assert "smoke run on CPU" in text and "## End to end" in text and "| bf16 | false | 64x128 | 2 |" in text
+    assert f"bf16-mixed / fp32 step: {steps['bf16', 'false']['seconds_per_step'] / steps['fp32', 'false']['seconds_per_step']:.2f}" in text
+
+    # the device run's compiled row (model.compile=true) goes into the same table, with its ratio to eager
+    compiled = {**steps["bf16", "false"], "compile": "true", "seconds_per_step": steps["bf16", "false"]["seconds_per_step"] / 2}
+    text = _gpu_check().markdown({**report, "train_step": [*report["train_step"], compiled]})
+    assert "| bf16 | true | 64x128 | 2 |" in text and "compiled / eager bf16-mixed step: 0.50" in text

@@ -232,7 +232,7 @@ def test_training_lowers_the_loss_on_held_out_frames(tiny_dataset: Path, tmp_pat
     from fusionvo.data.datamodule import finish_train_batch
     from fusionvo.data.kitti import SnippetDataset
 
-    overrides = [*tiny_train_overrides(tiny_dataset, batch_size=4, max_steps=40), "fusion=mlf",
+    overrides = [*tiny_train_overrides(tiny_dataset, batch_size=4, max_steps=40), "data.width=128", "fusion=mlf",
                  "fusion.pose_net.antisymmetric=true", "model.pose_lr_scale=3", "model.optimizer.lr=2e-4",
                  "trainer.limit_val_batches=0", "test=false", "callbacks.last_checkpoint=null",
                  "callbacks.model_checkpoint=null", "callbacks.image_panels=null"]
@@ -260,7 +260,7 @@ def test_training_lowers_the_loss_on_held_out_frames(tiny_dataset: Path, tmp_pat
     build_trainer(cfg).fit(system, datamodule=datamodule)
     after = held_out_photometric()
     print(f"held-out photometric error: untrained {before:.4f}, after 40 steps {after:.4f}")
-    assert after < 0.9 * before, (before, after)  # measured: 0.107 -> 0.092
+    assert after < 0.9 * before, (before, after)  # measured: 0.113 -> 0.097 (64x128: two thirds of the step)
 
 
 def test_a_failing_single_run_exits_non_zero_with_one_clear_line(tmp_path: Path) -> None:
@@ -479,7 +479,7 @@ def test_optuna_sweep_through_the_submitit_local_launcher(tiny_dataset: Path, tm
     "args,message",
     [
         (["fusion=rgbd"], "error: unknown fusion option 'rgbd'"),
-        (["data.height=100"], "error: data.height=100: expected a positive multiple of 32"),
+        (["data.height=100"], "error: data.height=100: expected a multiple of 32, at least 64"),
         (["data=kitti", "data.root=/nonexistent/kitti"], "error: data.root='/nonexistent/kitti': not a directory"),
     ],
 )

@@ -58,8 +58,10 @@ def check_overrides(overrides: Sequence[str]) -> None:
                                   f"{', '.join(sorted(groups[key]))} (conf/{key}/)")
 
 
-def _is_multiple_of_32(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and value > 0 and value % 32 == 0
+def _is_image_side(value: Any) -> bool:
+    # a multiple of 32 (five halvings in the ResNet trunk) and at least 64: the depth decoder reflect-pads
+    # its 1/32 features, which needs 2 pixels there
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 64 and value % 32 == 0
 
 
 def _check_file(key: str, value: Any) -> None:
@@ -81,8 +83,8 @@ def validate_config(cfg: DictConfig) -> None:
     if cfg.fusion.get("name") not in POSE_NETS:
         raise ConfigError(f"fusion.name={cfg.fusion.get('name')!r}: expected one of {', '.join(sorted(POSE_NETS))}")
     for key in ("height", "width"):
-        if not _is_multiple_of_32(cfg.data.get(key)):
-            raise ConfigError(f"data.{key}={cfg.data.get(key)!r}: expected a positive multiple of 32 "
+        if not _is_image_side(cfg.data.get(key)):
+            raise ConfigError(f"data.{key}={cfg.data.get(key)!r}: expected a multiple of 32, at least 64 "
                               f"(the networks need it)")
     _check_data_root(cfg.data)
     interval = cfg.model.get("scheduler_interval", "epoch")

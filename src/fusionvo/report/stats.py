@@ -6,6 +6,7 @@ and bisecting its distribution function, exact to ~1e-9 for the few degrees of f
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -26,6 +27,7 @@ def _t_cdf(x: float, df: int, intervals: int = 4000) -> float:
     return 0.5 + total * h / 3
 
 
+@functools.cache  # ~0.3 s a call (Simpson in a bisection); a report asks for the same few df hundreds of times
 def t_quantile(df: int, level: float = LEVEL) -> float:
     """The two-sided critical value ``t_{(1+level)/2, df}`` (12.706 for df=1, 4.303 for df=2 at 95 %)."""
     if df < 1:
