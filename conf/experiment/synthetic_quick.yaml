@@ -1,6 +1,7 @@
 # @package _global_
 # The tiny-but-real CPU run on the embedded synthetic set (what `make train` runs): 64x192,
-# bf16 autocast, a step budget instead of epochs, the lr drop and validation counted in steps.
+# bf16 autocast where the CPU has native bf16 and fp32 where not (conf/trainer/cpu.yaml), a step budget
+# instead of epochs, the lr drop and validation counted in steps.
 #   python -m fusionvo.train experiment=synthetic_quick [fusion=rgb]
 # Measured figures and the runs behind these choices: experiments/results/make_train_cpu.md.
 defaults:
