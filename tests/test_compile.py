@@ -39,9 +39,8 @@ def _first_step(tiny_dataset: Path, run_dir: Path, compile_value: str) -> tuple[
 
 def test_a_compiled_training_step_matches_the_eager_one(tiny_dataset: Path, tmp_path: Path) -> None:
     eager_loss, eager = _first_step(tiny_dataset, tmp_path / "eager", "false")
-    # the pose net: cold, inductor compiles it in ~1 min on 2 cores, the loss's many small kernels in ~2
-    compiled_loss, compiled = _first_step(tiny_dataset, tmp_path / "compiled", "[pose_net]")
-    assert list(compiled._compiled) == ["pose_net"] and compiled.compile_seconds is not None
+    compiled_loss, compiled = _first_step(tiny_dataset, tmp_path / "compiled", "[loss]")
+    assert list(compiled._compiled) == ["loss"] and compiled.compile_seconds is not None
     assert eager.compile_seconds is None
     # same weights, same batch: inductor's fused loops only reorder the float sums
     assert compiled_loss == pytest.approx(eager_loss, rel=1e-4)
