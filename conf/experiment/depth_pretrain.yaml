@@ -20,6 +20,11 @@ data:
   # frame, which leaves the photometric loss little to say about far depth
   frame_stride: 2
 
+# synthetic_quick's 16-bit row (lr 1e-4) on any machine, with its own steps below: the start's fingerprint,
+# and so its cache, do not depend on the precision's step budget
+step_budget:
+  selected: ${step_budget.16-bit}
+
 trainer:
   max_steps: 3400
   max_time: null
@@ -32,5 +37,7 @@ model:
     milestones: [2600]
 
 callbacks:
+  image_panels:
+    every_n_steps: 300
   last_checkpoint:
     every_n_train_steps: 300

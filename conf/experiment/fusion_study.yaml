@@ -18,9 +18,13 @@ fusion:
 model:
   exchange_lr_scale: 50
 
+# Every variant gets synthetic_quick's full 700-step schedule whatever the precision, and no time guard:
+# the guard and the shorter 32-bit schedule are for make train's 20-min budget (the guard cut the slower
+# two-stream nets short: late 581, middle 580 steps in the 2026-12-13 run).
+step_budget:
+  selected: ${step_budget.16-bit}
+
 trainer:
-  # every variant gets synthetic_quick's full 700 steps: its 16-min guard is for make train's 20-min
-  # budget and cut the slower two-stream nets short (late 581, middle 580 steps in the 2026-12-13 run)
   max_time: null
 
 hydra:

@@ -37,28 +37,43 @@ fusion:
     # every other metric better too. experiments/results/fp32_depth_cpu.md (session 18).
     normalize_rgb: per_pair
 
+# The step budget, sized to the precision this machine trains in (trainer.precision, picked by
+# ${precision_auto:cpu} in conf/trainer/cpu.yaml) so that the lr drop and the last validation fall inside
+# make train's 16-min guard. A step budget, not a time, so a run's result does not depend on how busy the
+# machine is (fixed seed: the same numbers on any idle or busy CPU of this kind).
+#   16-bit: bf16 kernels (AVX-512/AMX CPUs, GPUs), ~1.3 s a step on 2 cores: 9-15.6 min (runs G7, G8).
+#   32-bit: AVX2-only CPUs, 2.4-2.9 s a step. There the guard cut the 700 steps at 371-454, before the
+#   lr drop, so the result depended on the hour (t_rel 27.4 % at step 402, 22.1 % at 421). 330 steps
+#   fit; at lr 1e-4 they test at t_rel 30.8 % with nothing exchanged, at 2e-4 at 20.6 / 20.4 % (ratio
+#   0.44 / 0.43 to straight motion) with 82 / 84 % exchanged (two seeds; abs_rel 0.27 against 0.26).
+#   experiments/results/make_train_cpu.md, session 20.
+# Another budget: 'step_budget.selected={max_steps:1400,lr_drop:1000,validate_every:140,lr:1e-4}' trainer.max_time=null.
+# lr is the depth net's (the pose net's and the γ's follow it by pose_lr_scale and exchange_lr_scale).
+step_budget:
+  16-bit: {max_steps: 700, lr_drop: 450, validate_every: 140, lr: 1.0e-4}
+  32-bit: {max_steps: 330, lr_drop: 220, validate_every: 110, lr: 2.0e-4}
+  selected: ${step_budget.${precision_bits:${trainer.precision}}}   # the row that trainer/model/callbacks use
+
 trainer:
   max_epochs: -1
-  # A step budget, so a run's result does not depend on how busy the machine is (fixed seed: the
-  # same numbers on any idle or busy CPU of this kind): 9-15.6 min on the idle 2-core CPU (runs G7,
-  # G8). Test t_rel depends on it: the same trajectory tests at 23.0 % after 637 steps, 18.9 % after
-  # 682 (runs G5, G4).
-  max_steps: 700
+  max_steps: ${step_budget.selected.max_steps}
   max_time: "00:00:16:00"     # DD:HH:MM:SS; a guard only: whichever of max_steps / max_time comes first
   check_val_every_n_epoch: null
-  # optimiser steps between validations (across epochs); 700 is a multiple, so the last step is
-  # validated too (with 150, run G6 ended unvalidated and tested its step-599 checkpoint)
-  val_check_interval: 140
+  # optimiser steps between validations (across epochs); max_steps is a multiple, so the last step is
+  # validated too (with 150 of 700, run G6 ended unvalidated and tested its step-599 checkpoint)
+  val_check_interval: ${step_budget.selected.validate_every}
   log_every_n_steps: 10
 
 model:
   optimizer:
-    lr: 1.0e-4                # the depth net's; 2e-4 and more flattened its disparity in some runs
+    lr: ${step_budget.selected.lr}
     fused: true               # one fused Adam kernel over all parameters (CPU and CUDA)
-  # the pose net learns at 3e-4: rotation is what t_rel punishes, and it is learned late
+  # the pose net learns at 3x the depth net's rate (3e-4 in the 16-bit row): rotation is what t_rel
+  # punishes, and it is learned late
   pose_lr_scale: 3
-  # mlf: its channel-exchange γ learn at 3e-3. Adam moves a weight ~lr per step, so at 3e-4 no γ can
-  # fall from 1 to the 0.02 threshold in 700 steps and nothing is ever exchanged (0 % in runs G1-G8).
+  # mlf: its channel-exchange γ learn at 30x (3e-3 in the 16-bit row). Adam moves a weight ~lr per step,
+  # so at 3e-4 no γ can fall from 1 to the 0.02 threshold in 700 steps and nothing is ever exchanged
+  # (0 % in runs G1-G8); nor at 3e-3 in 330 steps with the drop at 220 (session 20), at 6e-3 82-84 %.
   exchange_lr_scale: 30
   # The depth range's floor (the paper's 0.1 in experiment=paper_kitti). A fresh net's sigmoid disparity
   # sits near 0.5, i.e. depth ~2 x min_depth, and its translations near 0.001; this scene needs
@@ -83,12 +98,12 @@ model:
   # metric ranked first, test at 16.8 / 18.5.
   select_on: rpe_rot
   scheduler:
-    milestones: [450]         # steps: halve both rates for the last 250 of the 700 steps
+    milestones: ['${step_budget.selected.lr_drop}']   # steps: halve both rates for the last third
     gamma: 0.5
   scheduler_interval: step
 
 callbacks:
   image_panels:
-    every_n_steps: 140
+    every_n_steps: ${step_budget.selected.validate_every}
   last_checkpoint:
-    every_n_train_steps: 140
+    every_n_train_steps: ${step_budget.selected.validate_every}

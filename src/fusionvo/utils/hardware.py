@@ -4,6 +4,9 @@
 bf16 kernels and to ``32-true`` elsewhere. On a CPU without them (AVX2 only) oneDNN falls back to a slow
 path: there the bf16-mixed step ran 11-13x the fp32 one (``experiments/results/throughput_cpu.md``).
 The resolved value is what the run directory's ``config.yaml`` and the config hashes record.
+
+``${precision_bits:${trainer.precision}}`` names the row of a step budget sized to that precision's step
+(``step_budget`` in ``conf/experiment/synthetic_quick.yaml``): ``16-bit`` or ``32-bit``.
 """
 
 from __future__ import annotations
@@ -37,6 +40,12 @@ def precision_auto(accelerator: str = "cpu") -> str:
     return NATIVE_PRECISION if native_bf16(str(accelerator)) else FALLBACK_PRECISION
 
 
+def precision_bits(precision: str) -> str:
+    """``"16-bit"`` for Lightning's 16-bit precisions (``bf16-mixed``, ``16-mixed``, ``bf16-true``, ...), else
+    ``"32-bit"`` (``32-true``, ``64-true``): the row of a step budget that fits the step's cost."""
+    return "16-bit" if str(precision).startswith(("bf16", "16")) else "32-bit"
+
+
 def warn_if_slow_precision(accelerator: str, precision: str) -> None:
     """One warning line when bf16 is asked for on a device that emulates it (it runs, many times slower);
     one info line when the fp32 fallback was picked for that reason."""
@@ -51,9 +60,11 @@ def warn_if_slow_precision(accelerator: str, precision: str) -> None:
 
 
 def register_resolvers() -> None:
-    """``${precision_auto:accelerator}`` (see :func:`precision_auto`); idempotent."""
+    """``${precision_auto:accelerator}`` and ``${precision_bits:precision}`` (see their functions); idempotent."""
     if not OmegaConf.has_resolver("precision_auto"):
         OmegaConf.register_new_resolver("precision_auto", precision_auto)
+    if not OmegaConf.has_resolver("precision_bits"):
+        OmegaConf.register_new_resolver("precision_bits", precision_bits)
 
 
 register_resolvers()
