@@ -44,8 +44,8 @@ fusion:
 #   16-bit: bf16 kernels (AVX-512/AMX CPUs, GPUs), ~1.3 s a step on 2 cores: 9-15.6 min (runs G7, G8).
 #   32-bit: AVX2-only CPUs, 2.4-2.9 s a step. There the guard cut the 700 steps at 371-454, before the
 #   lr drop, so the result depended on the hour (t_rel 27.4 % at step 402, 22.1 % at 421). 330 steps
-#   fit; at lr 1e-4 they test at t_rel 30.8 % with nothing exchanged, at 2e-4 at 20.6 / 20.4 % (ratio
-#   0.44 / 0.43 to straight motion) with 82 / 84 % exchanged (two seeds; abs_rel 0.27 against 0.26).
+#   fit; at lr 1e-4 they test at t_rel 30.8 % with nothing exchanged, at 2e-4 at 20.6 / 20.4 / 18.4 %
+#   (ratio 0.44 / 0.43 / 0.39 to straight motion) with 80-84 % exchanged (three seeds; abs_rel 0.26-0.27).
 #   experiments/results/make_train_cpu.md, session 20.
 # Another budget: 'step_budget.selected={max_steps:1400,lr_drop:1000,validate_every:140,lr:1e-4}' trainer.max_time=null.
 # lr is the depth net's (the pose net's and the γ's follow it by pose_lr_scale and exchange_lr_scale).
