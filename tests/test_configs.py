@@ -218,6 +218,9 @@ def test_validate_config_accepts_the_tiny_run(tiny_dataset: Path, tmp_path: Path
         (["ckpt_path=/nonexistent.ckpt"], "ckpt_path='/nonexistent.ckpt': no such checkpoint file"),
         (["train=false"], "train=false needs ckpt_path"),
         (["model.scheduler_interval=batch"], "model.scheduler_interval='batch'"),
+        # a whole step budget overridden without the lr that model.optimizer.lr reads
+        (["experiment=synthetic_quick", "step_budget.selected={max_steps:400,lr_drop:300,validate_every:100}"],
+         "model.optimizer.lr: Interpolation key 'step_budget.selected.lr' not found"),
     ],
 )
 def test_validate_config_errors_name_key_and_value(overrides: list[str], message: str, tiny_dataset: Path,

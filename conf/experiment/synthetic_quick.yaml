@@ -42,7 +42,7 @@ fusion:
 # make train's 16-min guard. A step budget, not a time, so a run's result does not depend on how busy the
 # machine is (fixed seed: the same numbers on any idle or busy CPU of this kind).
 #   16-bit: bf16 kernels (AVX-512/AMX CPUs, GPUs), ~1.3 s a step on 2 cores: 9-15.6 min (runs G7, G8).
-#   32-bit: AVX2-only CPUs, 2.4-2.9 s a step. There the guard cut the 700 steps at 371-454, before the
+#   32-bit: AVX2-only CPUs, 2.4-3.0 s a step. There the guard cut the 700 steps at 371-454, before the
 #   lr drop, so the result depended on the hour (t_rel 27.4 % at step 402, 22.1 % at 421). 330 steps
 #   fit; at lr 1e-4 they test at t_rel 30.8 % with nothing exchanged, at 2e-4 at 20.6 / 20.4 / 18.4 %
 #   (ratio 0.44 / 0.43 / 0.39 to straight motion) with 80-84 % exchanged (three seeds; abs_rel 0.26-0.27).
@@ -73,7 +73,7 @@ model:
   pose_lr_scale: 3
   # mlf: its channel-exchange γ learn at 30x (3e-3 in the 16-bit row). Adam moves a weight ~lr per step,
   # so at 3e-4 no γ can fall from 1 to the 0.02 threshold in 700 steps and nothing is ever exchanged
-  # (0 % in runs G1-G8); nor at 3e-3 in 330 steps with the drop at 220 (session 20), at 6e-3 82-84 %.
+  # (0 % in runs G1-G8); nor at 3e-3 in 330 steps with the drop at 220 (session 20), at 6e-3 80-84 % (three seeds).
   exchange_lr_scale: 30
   # The depth range's floor (the paper's 0.1 in experiment=paper_kitti). A fresh net's sigmoid disparity
   # sits near 0.5, i.e. depth ~2 x min_depth, and its translations near 0.001; this scene needs

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import InterpolationResolutionError
 
 from fusionvo.utils.cli import CONF_DIR, is_multirun
 
@@ -69,6 +70,15 @@ def _check_file(key: str, value: Any) -> None:
         raise ConfigError(f"{key}={value!r}: no such checkpoint file")
 
 
+def _check_resolves(cfg: DictConfig, section: str) -> None:
+    """One line naming the key whose ``${...}`` cannot be resolved (e.g. an override of ``step_budget.selected``
+    that lacks one of the keys the config reads), instead of a traceback at the first use."""
+    try:
+        OmegaConf.to_container(cfg[section], resolve=True)
+    except InterpolationResolutionError as err:
+        raise ConfigError(f"{err.full_key}: {str(err.msg).splitlines()[0]}") from None
+
+
 def validate_config(cfg: DictConfig) -> None:
     """Check what would otherwise fail late (or silently) before anything is built.
 
@@ -80,6 +90,7 @@ def validate_config(cfg: DictConfig) -> None:
     for key in ("data", "fusion", "model", "trainer"):
         if key not in cfg or cfg[key] is None:
             raise ConfigError(f"config has no '{key}' section (is conf/train.yaml's defaults list intact?)")
+        _check_resolves(cfg, key)
     if cfg.fusion.get("name") not in POSE_NETS:
         raise ConfigError(f"fusion.name={cfg.fusion.get('name')!r}: expected one of {', '.join(sorted(POSE_NETS))}")
     for key in ("height", "width"):

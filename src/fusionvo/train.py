@@ -105,7 +105,8 @@ def _record_failure(cfg: DictConfig, err: BaseException) -> None:
         try:
             RunRecord.failed(cfg, err).write(cfg.paths.output_dir)
         except Exception as write_err:  # noqa: BLE001 - e.g. paths.output_dir itself is broken
-            log.error("could not write metrics.json: %s", write_err)
+            if not isinstance(err, ConfigError):  # a config that does not resolve cannot be hashed: its one line says it
+                log.error("could not write metrics.json: %s", write_err)
 
 
 def run(cfg: DictConfig) -> float:
