@@ -24,8 +24,11 @@ class _FirstLoss(pl.Callback):
 
 
 def _first_step(tiny_dataset: Path, run_dir: Path, compile_value: str) -> tuple[float, object]:
+    # one loss scale: the scales share one code path, and inductor compiles a quarter of the graph (~35 s
+    # cold here instead of ~97 s)
     overrides = [*tiny_train_overrides(tiny_dataset, max_steps=1), "fusion=rgb", f"model.compile={compile_value}",
-                 "train=true", "test=false", "callbacks.last_checkpoint=null", "callbacks.image_panels=null",
+                 "model.loss.num_scales=1", "train=true", "test=false", "callbacks.last_checkpoint=null",
+                 "callbacks.image_panels=null",
                  "trainer.limit_val_batches=0", "trainer.num_sanity_val_steps=0"]
     cfg = compose_train(overrides, run_dir=run_dir)
     torch.manual_seed(0)

@@ -218,6 +218,10 @@ def test_validate_config_accepts_the_tiny_run(tiny_dataset: Path, tmp_path: Path
         (["ckpt_path=/nonexistent.ckpt"], "ckpt_path='/nonexistent.ckpt': no such checkpoint file"),
         (["train=false"], "train=false needs ckpt_path"),
         (["model.scheduler_interval=batch"], "model.scheduler_interval='batch'"),
+        # the depth net predicts 4 scales: the loss can read 1-4 of them, and the pyramid must hold as many
+        (["model.loss.num_scales=5"], "model.loss.num_scales=5: expected an integer in 1..4"),
+        (["model.loss.num_scales=0"], "model.loss.num_scales=0: expected an integer in 1..4"),
+        (["data.num_scales=2"], "data.num_scales=2: the loss reads 4 scales (model.loss.num_scales)"),
         # a whole step budget overridden without the lr that model.optimizer.lr reads
         (["experiment=synthetic_quick", "step_budget.selected={max_steps:400,lr_drop:300,validate_every:100}"],
          "model.optimizer.lr: Interpolation key 'step_budget.selected.lr' not found"),

@@ -345,7 +345,7 @@ def test_bad_inputs_raise_clear_errors() -> None:
         loss(t[:, :1], [s], td, sd, [p], _K())
     with pytest.raises(ValueError, match=r"sources\[0\] must have shape"):
         loss(t, [s[:, :, :16]], td, sd, [p], _K())
-    with pytest.raises(ValueError, match="target_disps must hold 4 scales, got 3"):
+    with pytest.raises(ValueError, match="target_disps must hold at least 4 scales, got 3"):
         loss(t, [s], td[:3], sd, [p], _K())
     with pytest.raises(ValueError, match=r"expected source_disps for each of the 1 sources"):
         loss(t, [s], td, [], [p], _K())
@@ -366,3 +366,17 @@ def test_loss_smoothness_uses_each_scale_divided_by_two_to_the_scale() -> None:
     # One normalised jump of 0.2 / 0.3 per row among (w_s − 1) x-differences; no y-differences.
     expected = sum((2 / 3) / ((W >> s) - 1) / 2**s for s in range(SCALES)) / SCALES
     assert out.smoothness.item() == pytest.approx(expected, rel=1e-4)
+
+
+def test_a_single_scale_loss_reads_the_finest_disparity_only() -> None:
+    flat = torch.full((B, 3, H, W), 0.5)
+    fine = torch.full((B, 1, H, W), 0.2)
+    fine[..., W // 2 :] = 0.4
+    # coarser scales that would poison every term if they were read
+    tdisps = [fine] + [torch.full((B, 1, H >> s, W >> s), float("nan")) for s in range(1, SCALES)]
+    sdisps = [[_disp_pyramid(5.0)[0]] + tdisps[1:]]
+    out = _run(SelfSupervisedLoss(num_scales=1), flat, [flat], tdisps, sdisps, [_pose([0.0] * 6)])
+    assert torch.isfinite(out.total)
+    assert out.smoothness.item() == pytest.approx((2 / 3) / (W - 1), rel=1e-4)
+    with pytest.raises(ValueError, match="num_scales must be >= 1, got 0"):
+        SelfSupervisedLoss(num_scales=0)

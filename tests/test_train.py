@@ -544,6 +544,27 @@ def test_a_run_stopped_by_max_time_before_max_steps_says_so() -> None:
     assert "max_time" not in cut_short_note({"max_steps": 10, "max_time": None}, 4)  # e.g. an early stop
 
 
+def test_the_data_preparation_inside_fit_is_recorded_apart_from_the_training_time(
+        tiny_dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import fusionvo.data.synthetic
+
+    def slow_generation(config, root) -> None:  # what a fresh clone's synthetic set costs, in miniature
+        time.sleep(1.5)
+
+    monkeypatch.setattr(fusionvo.data.synthetic, "ensure_synthetic_dataset", slow_generation)
+    overrides = [o for o in tiny_train_overrides(tiny_dataset, max_steps=1) if o != "data.synthetic=null"]
+    cfg = compose_train([*overrides, "fusion=rgb", "test=false", "callbacks.last_checkpoint=null",
+                         "callbacks.image_panels=null"], run_dir=tmp_path)
+    assert cfg.data.synthetic is not None  # so prepare_data "generates" (the tiny set is already there)
+    started = time.perf_counter()
+    train(cfg)
+    whole = time.perf_counter() - started
+    metrics = load_metrics(tmp_path)
+    assert metrics["data_seconds"] >= 1.5  # the generation and the setup's frame caching
+    assert 0 < metrics["train_seconds"] < whole - 1.5  # not in the training time
+    assert metrics["train_seconds"] + metrics["data_seconds"] <= whole
+
+
 def test_a_cli_run_prints_each_lightning_line_once_and_no_advertising(tiny_dataset: Path, tmp_path: Path) -> None:
     args = [*tiny_train_overrides(tiny_dataset, max_steps=1), "fusion=rgb", "test=false", "callbacks.last_checkpoint=null",
             "callbacks.image_panels=null", f"hydra.run.dir={tmp_path / 'run'}"]

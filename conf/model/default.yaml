@@ -20,7 +20,7 @@ loss:
   lambda_smooth: 1.0e-3    # λ2 edge-aware smoothness
   lambda_reg: ${fusion.lambda_reg}   # λ3 channel-exchange regulariser (mlf only)
   alpha: 0.1               # α of the regulariser
-  num_scales: 4
+  num_scales: 4            # disparity scales in the loss, finest first (1..4; 1 = full resolution only)
   automask: true
   min_depth: ${model.min_depth}
   max_depth: ${model.max_depth}

@@ -98,6 +98,7 @@ def validate_config(cfg: DictConfig) -> None:
             raise ConfigError(f"data.{key}={cfg.data.get(key)!r}: expected a multiple of 32, at least 64 "
                               f"(the networks need it)")
     _check_data_root(cfg.data)
+    _check_loss_scales(cfg)
     interval = cfg.model.get("scheduler_interval", "epoch")
     if interval not in ("epoch", "step"):
         raise ConfigError(f"model.scheduler_interval={interval!r}: expected 'epoch' or 'step'")
@@ -124,6 +125,20 @@ def validate_config(cfg: DictConfig) -> None:
     check_distributed_sweep(cfg)
     if cfg.get("optimized_metric") not in METRICS:
         raise ConfigError(f"optimized_metric={cfg.get('optimized_metric')!r}: expected one of {', '.join(METRICS)}")
+
+
+def _check_loss_scales(cfg: DictConfig) -> None:
+    from fusionvo.models.depth import NUM_SCALES
+
+    loss = cfg.model.get("loss") or {}
+    scales = loss.get("num_scales", NUM_SCALES)
+    if isinstance(scales, bool) or not isinstance(scales, int) or not 1 <= scales <= NUM_SCALES:
+        raise ConfigError(f"model.loss.num_scales={scales!r}: expected an integer in 1..{NUM_SCALES} "
+                          f"(the depth net predicts {NUM_SCALES} scales)")
+    pyramid = cfg.data.get("num_scales", NUM_SCALES)
+    if isinstance(pyramid, int) and pyramid < scales:
+        raise ConfigError(f"data.num_scales={pyramid!r}: the loss reads {scales} scales "
+                          f"(model.loss.num_scales), so the image pyramid needs at least {scales}")
 
 
 def _check_data_root(data: DictConfig) -> None:

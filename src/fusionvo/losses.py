@@ -239,7 +239,8 @@ class SelfSupervisedLoss(nn.Module):
         ssim_weight: SSIM share of the photometric error.
         lambda_gc, lambda_smooth, lambda_reg: λ1, λ2, λ3.
         alpha: polarisation weight α of the CE regulariser.
-        num_scales: number of disparity scales expected per view.
+        num_scales: how many disparity scales enter the loss, finest first (1: the full resolution only);
+            each view must bring at least that many, and coarser ones beyond it are ignored.
         automask: Monodepth2 auto-masking of pixels where an un-warped source matches better.
         min_depth, max_depth: disparity → depth range.
     """
@@ -312,9 +313,9 @@ class SelfSupervisedLoss(nn.Module):
             (f"source_disps[{i}]", d) for i, d in enumerate(source_disps)
         ]
         for name, disps in named:
-            if len(disps) != self.num_scales:
-                raise ValueError(f"{name} must hold {self.num_scales} scales, got {len(disps)}")
-            for s, disp in enumerate(disps):
+            if len(disps) < self.num_scales:
+                raise ValueError(f"{name} must hold at least {self.num_scales} scales, got {len(disps)}")
+            for s, disp in enumerate(disps[: self.num_scales]):
                 if disp.dim() != 4 or disp.shape[:2] != (b, 1):
                     raise ValueError(f"{name}[{s}] must have shape ({b}, 1, h, w), got {tuple(disp.shape)}")
         if target_pyramid is not None:

@@ -45,7 +45,8 @@ class RunRecord:
     test: dict[str, Any] | None = None
     baseline_straight: dict[str, Any] | None = None
     best_val: dict[str, Any] | None = None  # {"average", "sequences", "epoch", "step"}
-    train_seconds: float | None = None
+    train_seconds: float | None = None  # wall time of the fit without data_seconds (validations included)
+    data_seconds: float | None = None  # of the fit's wall time: data generation, checks and caching
     train_steps: int | None = None  # optimiser steps when the fit ended
     cut_short: str | None = None  # why it ended before trainer.max_steps (cut_short_note), else None
     resumed_from_step: int | None = None  # resume_interrupted: the step of the last.ckpt the fit went on from
@@ -109,9 +110,15 @@ class RunRecord:
             raise ValueError(f"a run record is a JSON object, got {type(data).__name__}")
         return cls(**{f.name: data[f.name] for f in fields(cls) if f.name in data})
 
-    def add_fit(self, trainer_cfg: Mapping[str, Any], steps: int, seconds: float, resumed_from_step: int | None) -> None:
-        """The fit's figures; a fit that ended before ``trainer.max_steps`` says so (a warning, ``cut_short``)."""
-        self.train_seconds, self.train_steps, self.resumed_from_step = seconds, steps, resumed_from_step
+    def add_fit(self, trainer_cfg: Mapping[str, Any], steps: int, seconds: float, resumed_from_step: int | None,
+                data_seconds: float = 0.0) -> None:
+        """The fit's figures; a fit that ended before ``trainer.max_steps`` says so (a warning, ``cut_short``).
+
+        ``seconds`` is the fit's wall time, ``data_seconds`` the part of it the datamodule spent preparing
+        (a fresh clone's data generation runs inside ``fit``): ``train_seconds`` is the difference.
+        """
+        self.train_seconds, self.data_seconds = seconds - data_seconds, data_seconds
+        self.train_steps, self.resumed_from_step = steps, resumed_from_step
         self.cut_short = cut_short_note(trainer_cfg, steps)
         if self.cut_short:
             log.warning(self.cut_short)

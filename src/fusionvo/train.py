@@ -81,9 +81,10 @@ def train(cfg: DictConfig, resume_from: Path | None = None) -> RunRecord:
         depth_init=cfg.model.get("depth_init"), pose_init=cfg.model.get("pose_init"),
     )
     if cfg.get("train", True):
-        started = time.perf_counter()
+        started, data_before = time.perf_counter(), getattr(datamodule, "data_seconds", 0.0)
         trainer.fit(system, datamodule=datamodule, ckpt_path=resume_from or cfg.get("ckpt_path"))
-        record.add_fit(cfg.trainer, int(trainer.global_step), time.perf_counter() - started, resumed_step)
+        record.add_fit(cfg.trainer, int(trainer.global_step), time.perf_counter() - started, resumed_step,
+                       data_seconds=getattr(datamodule, "data_seconds", 0.0) - data_before)
         record.checkpoint = tested_checkpoint(trainer)
     record.best_val = system.best_val
     if cfg.get("test", True):

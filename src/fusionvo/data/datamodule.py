@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import time
 import warnings
 from collections.abc import Iterable, Iterator, Mapping
 from functools import partial
@@ -196,6 +197,9 @@ class KittiOdometryDataModule(L.LightningDataModule):
         self.seed = seed
         self.pin_memory = torch.cuda.is_available() if pin_memory is None else pin_memory
         self.synthetic = _synthetic_config(synthetic)
+        # wall seconds spent in prepare_data and setup (generation, checks, caching): the run record keeps
+        # them apart from the training time, since Lightning calls both inside fit
+        self.data_seconds = 0.0
         self._configured = {
             "train": sequence_names(train_sequences, "data.train_sequences"),
             "val": sequence_names(val_sequences, "data.val_sequences"),
@@ -289,13 +293,22 @@ class KittiOdometryDataModule(L.LightningDataModule):
         if self.synthetic is not None:
             from fusionvo.data.synthetic import ensure_synthetic_dataset
 
+            started = time.perf_counter()
             ensure_synthetic_dataset(self.synthetic, self.root)
+            self.data_seconds += time.perf_counter() - started
 
     def setup(self, stage: str | None = None) -> None:
         """Load and validate the stage's sequences (headers, calib, poses) and build the datasets."""
         wanted = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), None: SPLITS}.get(stage)
         if wanted is None:
             raise ValueError(f"stage={stage!r}: expected fit, validate, test or None")
+        started = time.perf_counter()
+        try:
+            self._setup_splits(stage, wanted)
+        finally:
+            self.data_seconds += time.perf_counter() - started
+
+    def _setup_splits(self, stage: str | None, wanted: Iterable[str]) -> None:
         for split in wanted:
             readers = self._load_split(split)
             if not readers and split in ("train", "test") and stage is not None:
