@@ -9,7 +9,13 @@ split against the ground truth's ``G_t``:
 - ``rpe_t_true_speed``: ``rpe_t`` after each predicted step is rescaled to the true step length: what
   is left is the direction (and rotation) error;
 - ``speed_cv``: the spread of ``|t_P| / |t_G|`` (std / mean): the frame-to-frame scale fluctuation that
-  a single 7-DoF scale per sequence cannot remove.
+  a single 7-DoF scale per sequence cannot remove;
+- ``speed_corr``: the correlation of ``|t_P|`` with ``|t_G|`` within a sequence: 1 for a net whose step
+  follows the car's speed, 0 for one whose step does not (undefined for straight motion's constant step);
+- ``err_lag1``: the lag-1 autocorrelation of the step-length error ``|t_P| - |t_G|`` within a sequence:
+  near 0 for frame-to-frame jitter, near 1 for a scale that wanders slowly over the sequence.
+
+Both are means over the sequences, weighted by their pairs.
 
 With ``--conditions-dir`` (the set's ``sequences/``, holding ``NN/conditions.json``) a second table gives
 the mean and CV of the step-length ratio per camera condition (pairs by the pair rule of
@@ -41,7 +47,7 @@ from fusionvo.metrics.conditions import (
 from fusionvo.trajectory import invert_affine, load_kitti_poses, relative_poses
 from fusionvo.utils.run_files import straight_motion_trajectory
 
-COLUMNS = ("rpe_t", "speed_err", "rpe_t_true_speed", "speed_cv")
+COLUMNS = ("rpe_t", "speed_err", "rpe_t_true_speed", "speed_cv", "speed_corr", "err_lag1")
 
 
 def decompose(pred: np.ndarray, gt: np.ndarray, frame_ids: np.ndarray | None = None) -> dict[str, np.ndarray]:
@@ -53,8 +59,9 @@ def decompose(pred: np.ndarray, gt: np.ndarray, frame_ids: np.ndarray | None = N
         frame_ids: ``(N,)`` ground-truth frame of each prediction (``None``: every frame).
 
     Returns:
-        ``{"rpe_t", "speed_err", "rpe_t_true_speed", "ratio", "frame"}``, each ``(K,)`` over the pairs
-        (t, t+1); ``frame`` is t, the pair's first ground-truth frame.
+        ``{"rpe_t", "speed_err", "rpe_t_true_speed", "ratio", "step", "true_step", "frame"}``, each
+        ``(K,)`` over the pairs (t, t+1); ``step`` / ``true_step`` the aligned and the true step length (m);
+        ``frame`` is t, the pair's first ground-truth frame.
     """
     result = kitti_odometry_metrics(pred, gt, alignment="7dof", frame_ids=frame_ids)
     pair = np.flatnonzero(np.diff(result.frame_ids) == 1)
@@ -66,17 +73,37 @@ def decompose(pred: np.ndarray, gt: np.ndarray, frame_ids: np.ndarray | None = N
     rescaled[:, :3, 3] *= (g_len / np.maximum(p_len, 1e-12))[:, None]
     rpe_t = np.linalg.norm((invert_affine(g_rel) @ p_rel)[:, :3, 3], axis=1)
     true_speed = np.linalg.norm((invert_affine(g_rel) @ rescaled)[:, :3, 3], axis=1)
-    np.testing.assert_allclose(rpe_t.mean(), result.rpe_trans, rtol=1e-9)  # the metric, recomputed
+    np.testing.assert_allclose(rpe_t.mean(), result.rpe_trans, rtol=1e-9, atol=1e-9)  # the metric, recomputed
     return {"rpe_t": rpe_t, "speed_err": np.abs(p_len - g_len), "rpe_t_true_speed": true_speed,
-            "ratio": p_len / np.maximum(g_len, 1e-12), "frame": result.frame_ids[pair]}
+            "ratio": p_len / np.maximum(g_len, 1e-12), "step": p_len, "true_step": g_len,
+            "frame": result.frame_ids[pair]}
+
+
+def _correlation(x: np.ndarray, y: np.ndarray) -> float:
+    """Pearson's r of two ``(K,)`` series; NaN where either is constant or K < 3."""
+    if len(x) < 3 or np.ptp(x) < 1e-12 or np.ptp(y) < 1e-12:
+        return float("nan")
+    return float(np.corrcoef(x, y)[0, 1])
+
+
+def _weighted_mean(values: list[float], weights: list[int]) -> float:
+    kept = [(v, w) for v, w in zip(values, weights) if np.isfinite(v)]
+    if not kept:
+        return float("nan")
+    return float(sum(v * w for v, w in kept) / sum(w for _, w in kept))
 
 
 def summarise(parts: list[dict[str, np.ndarray]]) -> dict[str, float]:
     """Pair-weighted means over the sequences (as the metrics average RPE), and the ratio's spread."""
     cat = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+    pairs = [len(p["step"]) for p in parts]
+    corr = [_correlation(p["step"], p["true_step"]) for p in parts]
+    error = [p["step"] - p["true_step"] for p in parts]
+    lag1 = [_correlation(e[:-1], e[1:]) for e in error]
     return {"rpe_t": float(cat["rpe_t"].mean()), "speed_err": float(cat["speed_err"].mean()),
             "rpe_t_true_speed": float(cat["rpe_t_true_speed"].mean()),
-            "speed_cv": float(cat["ratio"].std() / cat["ratio"].mean())}
+            "speed_cv": float(cat["ratio"].std() / cat["ratio"].mean()),
+            "speed_corr": _weighted_mean(corr, pairs), "err_lag1": _weighted_mean(lag1, pairs)}
 
 
 def condition_table(runs: list[tuple[str, list[dict[str, np.ndarray]], list[np.ndarray]]]) -> str:
@@ -141,9 +168,11 @@ def main(argv: list[str] | None = None) -> int:
         by_condition.append((name, parts, labels))
     rows.append(("straight motion", summarise(straight)))
     by_condition.append(("straight motion", straight, straight_labels))
-    lines = ["| job | RPE t (m) | step-length error (m) | RPE t at the true step length (m) | step-length ratio CV |",
-             "|---|---:|---:|---:|---:|"]
-    lines += [f"| {name} | " + " | ".join(f"{row[c]:.3f}" for c in COLUMNS) + " |" for name, row in rows]
+    lines = ["| job | RPE t (m) | step-length error (m) | RPE t at the true step length (m) | step-length ratio CV "
+             "| corr. of step with true step | lag-1 autocorr. of step error |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
+    lines += [f"| {name} | " + " | ".join("—" if np.isnan(row[c]) else f"{row[c]:.3f}" for c in COLUMNS) + " |"
+              for name, row in rows]
     table = "\n".join(lines)
     if args.conditions_dir:
         table += "\n\n" + condition_table(by_condition)

@@ -27,6 +27,31 @@ def test_a_run_wrong_only_in_step_length_has_all_its_rpe_in_the_step_length() ->
     assert summary["speed_cv"] == pytest.approx(np.std(factors) / np.mean(factors), rel=1e-6)
 
 
+def test_a_step_that_ignores_the_speed_or_wanders_slowly_shows_in_correlation_and_lag() -> None:
+    script = load_experiment_script("rpe_decomposition")
+    gt = drive(400)
+    motions = relative_poses(gt)
+    true_len = np.linalg.norm(motions[:, :3, 3], axis=1)
+    motions[:, :3, 3] *= (1.0 + 0.5 * np.sin(np.arange(len(motions)) / 15.0))[:, None]  # the speed swings
+    swinging = chain_relative_poses(motions)
+    follows = script.summarise([script.decompose(swinging, swinging)])  # a prediction equal to the truth
+    assert follows["speed_corr"] == pytest.approx(1.0, abs=1e-9)
+    # a step of about constant length on that drive (±5 % white noise): no correlation to its speed, and an
+    # error as slow as the speed's swing
+    noise = 1.0 + 0.05 * np.random.default_rng(0).standard_normal(len(motions))
+    constant = motions.copy()
+    constant[:, :3, 3] *= (true_len.mean() * noise / np.linalg.norm(constant[:, :3, 3], axis=1))[:, None]
+    ignores = script.summarise([script.decompose(chain_relative_poses(constant), swinging)])
+    assert abs(ignores["speed_corr"]) < 0.2 and ignores["err_lag1"] > 0.9
+    # true steps with alternating ±10 % jitter: the error flips sign every frame
+    jitter = motions.copy()
+    jitter[:, :3, 3] *= (1.0 + 0.1 * (-1.0) ** np.arange(len(motions)))[:, None]
+    flips = script.summarise([script.decompose(chain_relative_poses(jitter), swinging)])
+    assert flips["err_lag1"] < -0.8 and flips["speed_corr"] > 0.9
+    straight = script.summarise([script.decompose(straight_motion_trajectory(swinging), swinging)])
+    assert np.isnan(straight["speed_corr"])  # a constant step has no correlation to report
+
+
 def test_direction_errors_stay_when_the_step_length_is_made_true() -> None:
     script = load_experiment_script("rpe_decomposition")
     gt = drive(300)
@@ -50,7 +75,7 @@ def test_the_cli_tabulates_run_dirs_and_names_a_missing_ground_truth(tmp_path: P
         save_kitti_poses(run / "trajectories" / "09.txt", pred)
     assert script.main([str(tmp_path / "jobs"), "--gt-dir", str(tmp_path / "gt"), "--out", str(tmp_path / "t.md")]) == 0
     table = (tmp_path / "t.md").read_text()
-    assert table.count("\n") == 5 and "| s-1 rgb |" in table and "| straight motion |" in table
+    assert table.count("\n") == 5 and "| — |" in table and "| s-1 rgb |" in table and "| straight motion |" in table
     assert script.main([str(tmp_path / "jobs"), "--gt-dir", str(tmp_path)]) == 2
     assert "no ground truth" in capsys.readouterr().err
     (tmp_path / "jobs" / "s-1" / "trajectories" / "09.txt").write_text("1 0 0\n")
