@@ -19,6 +19,7 @@ import os
 import time
 import warnings
 from collections.abc import Iterable, Iterator, Mapping
+from contextlib import contextmanager
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -293,28 +294,30 @@ class KittiOdometryDataModule(L.LightningDataModule):
         if self.synthetic is not None:
             from fusionvo.data.synthetic import ensure_synthetic_dataset
 
-            started = time.perf_counter()
-            ensure_synthetic_dataset(self.synthetic, self.root)
-            self.data_seconds += time.perf_counter() - started
+            with self._counted():
+                ensure_synthetic_dataset(self.synthetic, self.root)
 
     def setup(self, stage: str | None = None) -> None:
         """Load and validate the stage's sequences (headers, calib, poses) and build the datasets."""
         wanted = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), None: SPLITS}.get(stage)
         if wanted is None:
             raise ValueError(f"stage={stage!r}: expected fit, validate, test or None")
+        with self._counted():
+            for split in wanted:
+                readers = self._load_split(split)
+                if not readers and split in ("train", "test") and stage is not None:
+                    raise ValueError(f"data.{split}_sequences: no {split} sequences configured under {self.root}")
+            if self.cache_images:
+                self._fill_caches(wanted)
+
+    @contextmanager
+    def _counted(self) -> Iterator[None]:
+        """Add the block's wall seconds to :attr:`data_seconds`."""
         started = time.perf_counter()
         try:
-            self._setup_splits(stage, wanted)
+            yield
         finally:
             self.data_seconds += time.perf_counter() - started
-
-    def _setup_splits(self, stage: str | None, wanted: Iterable[str]) -> None:
-        for split in wanted:
-            readers = self._load_split(split)
-            if not readers and split in ("train", "test") and stage is not None:
-                raise ValueError(f"data.{split}_sequences: no {split} sequences configured under {self.root}")
-        if self.cache_images:
-            self._fill_caches(wanted)
 
     def _fill_caches(self, splits: Iterable[str]) -> None:
         """Decode the splits' frames into memory (depth for val/test, and for train with ``train_depth``)."""
