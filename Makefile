@@ -1,18 +1,28 @@
 # fusionvo — every target builds what it needs from nothing.
+#   make install    .venv with fusionvo[dev], editable, at the versions in constraints.txt
+#   make train      the main job (experiment=synthetic_quick); ARGS= adds Hydra overrides
+#   make test       the whole suite (what CI runs); ARGS= adds pytest options
+#   make test-fast  the unit tests only (-m "not slow": no training runs or subprocesses), under 3 minutes
+#   make lint       ruff on src, tests and benchmarks
+#   make bench      the speed and memory benchmarks in benchmarks/
+#   make study      experiments/run_study.py; ARGS= picks the study
+#   make gpu-wheels the wheels benchmarks/gpu_check.sh installs on the device machine
+#   make clean      remove .venv and run outputs
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export WANDB_MODE ?= offline
 
-.PHONY: install train test lint bench study gpu-wheels clean
+.PHONY: install train test test-fast lint bench study gpu-wheels clean
 
-$(STAMP): pyproject.toml
+# constraints.txt pins every dependency at the versions the recorded figures were made with.
+$(STAMP): pyproject.toml constraints.txt
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --upgrade pip
 	# torch first and pinned: a bare or ranged torch would pull a multi-GB CUDA build.
-	$(BIN)/pip install torch==2.13.0
-	$(BIN)/pip install -e '.[dev]'
+	$(BIN)/pip install -c constraints.txt torch==2.13.0
+	$(BIN)/pip install -c constraints.txt -e '.[dev]'
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -25,6 +35,10 @@ train: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest $(ARGS)
 
+# The slow marks are set in tests/conftest.py (pytest_collection_modifyitems).
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -m "not slow" $(ARGS)
+
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
 
@@ -36,7 +50,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/eval_speed.py
 
 study: $(STAMP)
-	$(BIN)/python experiments/run_study.py $(ARGS)
+	$(BIN)/python -m fusionvo.study $(ARGS)
 
 # Wheels for benchmarks/gpu_check.sh on the device machine (Python 3.12, no network there): what its
 # image lacks, at the versions installed here. antlr4 4.9.3 is only an sdist on PyPI: built here.

@@ -18,3 +18,5 @@ hydra:
   output_subdir: null
   job:
     chdir: false
+# true: a failure prints its full traceback on the console too
+debug: false

@@ -18,3 +18,5 @@ hydra:
   run:
     dir: .           # write nothing of Hydra's own: the report goes into `dir`
   output_subdir: null
+# true: a failure prints its full traceback on the console too
+debug: false

@@ -35,15 +35,15 @@ tune_cpu_allocator: true
 # Resume a run exactly (weights, optimiser, scheduler, loop position, RNG): a path to a Lightning
 # checkpoint, e.g. <run_dir>/checkpoints/last.ckpt.
 ckpt_path: null
-# A study run again (experiments/run_study.py): keep a job whose run dir already holds the
+# A study run again (python -m fusionvo.study): keep a job whose run dir already holds the
 # metrics.json of this very config (its config_hash), instead of training it again; a failed job is
 # kept as failed unless skip_failed=false (retry it).
 skip_completed: false
 skip_failed: true
-# A job killed in flight (a session cut off, a machine lost) whose run dir holds checkpoints/last.ckpt of
+# A job killed in flight (a process stopped, a machine lost) whose run dir holds checkpoints/last.ckpt of
 # this very config (its config.yaml's config hash) and no finished metrics.json: go on from that
 # checkpoint instead of step 0 (exact: the same weights as an unbroken run). The curve logged before it
-# is kept as csv/metrics.before_step_<N>.csv. run_study.py turns it on for its jobs and the depth start.
+# is kept as csv/metrics.before_step_<N>.csv. The study turns it on for its jobs and its shared start.
 resume_interrupted: false
 # train=false + ckpt_path=...: only the test stage on that checkpoint.
 train: true
@@ -53,6 +53,9 @@ test: true
 # Testing/debugging aid: force the training loss of these global steps to NaN (exercises the
 # non-finite guard). Empty in every real run.
 debug_nan_steps: []
+# true: a failed run prints its full traceback on the console too (it is always in the run's log file);
+# result-neutral, like HYDRA_FULL_ERROR=1
+debug: false
 # What the task function returns to a sweeper (optuna minimises it): this key of the best
 # validation average (t_rel: KITTI translational error, %); without validation the test average.
 optimized_metric: t_rel

@@ -19,7 +19,8 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 CONF_DIR = REPO / "conf"
-SHARED = Path(__file__).resolve().parents[2] / "shared"
+# Reference data the tests read (KITTI poses, published trajectories, paper tables): see data/README.md.
+DATA = Path(__file__).resolve().parent / "data"
 
 # Loggers and libraries that would reach the network or pollute $HOME stay local and quiet.
 os.environ.setdefault("WANDB_MODE", "offline")
@@ -28,6 +29,63 @@ os.environ.setdefault("WANDB_DIR", "/tmp")
 os.environ.setdefault("HYDRA_FULL_ERROR", "0")
 
 TINY_SIZE = (64, 192)
+
+
+# The fast lane (``make test-fast``: ``-m "not slow"``) leaves out every test marked slow here: whole
+# modules that train or spawn training runs, tests on the training fixtures, tests that start a subprocess,
+# and the non-mlf cases of tests parametrized over the pose nets (their mlf case stays in).
+SLOW_MODULES = frozenset({
+    "test_compile", "test_dashboards", "test_ema", "test_gpu_check", "test_odometry", "test_packaging",
+    "test_study_resume", "test_study_validity", "test_train",
+})
+SLOW_FIXTURES = frozenset({"tiny_dataset", "tiny_multirun"})
+SUBPROCESS_CALLS = ("subprocess.", "run_train_cli(")
+FAST_POSE_NET = "mlf"
+COLLECTED_IDS = pytest.StashKey[list]()  # every collected node id, before -k / -m deselect
+
+
+def _starts_a_subprocess(item: pytest.Item) -> bool:
+    """Whether the test's body, or a function of its module it calls by name, starts a subprocess."""
+    import inspect
+
+    function = getattr(item, "function", None)
+    if function is None:
+        return False
+    try:
+        sources = [inspect.getsource(function)]
+    except (OSError, TypeError):
+        return False
+    module = inspect.getmodule(function)
+    for name in function.__code__.co_names:
+        helper = getattr(module, name, None)
+        if inspect.isfunction(helper) and helper.__module__ == function.__module__:
+            try:
+                sources.append(inspect.getsource(helper))
+            except (OSError, TypeError):
+                pass
+    return any(call in source for source in sources for call in SUBPROCESS_CALLS)
+
+
+def _is_slow(item: pytest.Item, pose_nets: frozenset[str]) -> bool:
+    if item.get_closest_marker("slow") or item.path.stem in SLOW_MODULES:
+        return True
+    if SLOW_FIXTURES.intersection(getattr(item, "fixturenames", ())):
+        return True
+    params = getattr(getattr(item, "callspec", None), "params", {})
+    if any(isinstance(v, str) and v in pose_nets and v != FAST_POSE_NET for v in params.values()):
+        return True
+    return _starts_a_subprocess(item)
+
+
+@pytest.hookimpl(tryfirst=True)  # before -m "not slow" deselects
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    from fusionvo.models import POSE_NETS
+
+    config.stash[COLLECTED_IDS] = [item.nodeid for item in items]
+    pose_nets = frozenset(POSE_NETS)
+    for item in items:
+        if _is_slow(item, pose_nets):
+            item.add_marker(pytest.mark.slow)
 
 
 def load_experiment_script(name: str):
@@ -74,7 +132,7 @@ def tiny_train_overrides(root: Path, batch_size: int = 2, max_steps: int = 2) ->
         "data.num_workers=0",
         "data.cache_images=true",
         "trainer.accelerator=cpu",
-        "trainer.precision=${precision_auto:cpu}",  # what make train runs on this machine
+        "trainer.precision=32-true",  # what make train runs on every machine
         f"trainer.max_steps={max_steps}",
         "trainer.max_epochs=-1",
         "trainer.check_val_every_n_epoch=null",
@@ -99,7 +157,6 @@ def compose_train(overrides: Sequence[str], run_dir: Path | None = None):
     from omegaconf import open_dict
 
     import fusionvo.utils.dashboards  # noqa: F401  (registers ${study_group:}, as importing fusionvo.train does)
-    import fusionvo.utils.hardware  # noqa: F401  (registers ${precision_auto:}, the same)
 
     extra = [f"paths.output_dir={run_dir}"] if run_dir is not None else []
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
@@ -141,6 +198,8 @@ def tiny_multirun(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) 
         f"hydra.sweep.dir={sweep_dir}",
     ]
     result = run_train_cli(args, cwd=base, timeout=600)
-    if result.returncode != 0:
-        raise AssertionError(f"multirun failed ({result.returncode}):\n{result.stdout[-3000:]}\n{result.stderr[-3000:]}")
+    # every job runs; the two failed ones make the sweep exit 1 with one summary line naming them
+    summary = [line for line in result.stderr.splitlines() if line.startswith("error: 2 of 4 jobs failed")]
+    if result.returncode != 1 or len(summary) != 1:
+        raise AssertionError(f"multirun ended {result.returncode}:\n{result.stdout[-3000:]}\n{result.stderr[-3000:]}")
     return sweep_dir

@@ -1,6 +1,6 @@
 """The converter for the authors' released weights, and portable checkpoints.
 
-The release's state dicts are rebuilt from the key/shape listings in shared/reference_checkpoints (random
+The release's state dicts are rebuilt from the key/shape listings in tests/data/reference_checkpoints (random
 values; the fc1 input size scaled to the test resolution). A small functional forward written from the
 release's documented behaviour (not from our modules) checks that the converted nets compute the same.
 """
@@ -14,6 +14,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from conftest import DATA
 from fusionvo.checkpoint import build_checkpoint_meta, load_model_checkpoint, save_model_checkpoint
 from fusionvo.convert import (
     MLFVO_VARIANTS,
@@ -26,7 +27,7 @@ from fusionvo.convert import (
 )
 from fusionvo.models import DepthNet, build_pose_net
 
-REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "reference_checkpoints"
+REFERENCE = DATA / "reference_checkpoints"
 POSE_TSV = {v: REFERENCE / f"mlfvo_pose_{v}.tsv" for v in MLFVO_VARIANTS}
 H, W = 64, 192
 FULL_FC_IN = 512 * 6 * 20

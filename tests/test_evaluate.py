@@ -1,4 +1,4 @@
-"""fusionvo.evaluate on the shared KITTI trajectories: metrics.json, plots, comparisons, errors, the CLI."""
+"""fusionvo.evaluate on the reference KITTI trajectories: metrics.json, plots, comparisons, errors, the CLI."""
 
 from __future__ import annotations
 
@@ -11,11 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import DATA
 from fusionvo.evaluate import evaluate_predictions, normalize_sequences, results_table
 from fusionvo.trajectory import load_kitti_poses, save_kitti_poses
 
 REPO = Path(__file__).resolve().parents[1]
-KITTI = REPO.parent / "shared" / "kitti_odometry"
+KITTI = DATA / "kitti_odometry"
 GT_DIR = KITTI / "poses"
 REFERENCE = json.loads((KITTI / "reference_metrics.json").read_text())["methods"]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

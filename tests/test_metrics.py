@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from conftest import DATA
 from fusionvo.metrics import (
     DEPTH_METRIC_KEYS,
     DepthMetric,
@@ -22,7 +22,7 @@ from fusionvo.metrics import (
 )
 from fusionvo.trajectory import chain_relative_poses, load_kitti_poses, relative_poses
 
-KITTI = Path(__file__).resolve().parents[2] / "shared" / "kitti_odometry"
+KITTI = DATA / "kitti_odometry"
 REFERENCE = json.loads((KITTI / "reference_metrics.json").read_text())
 REFERENCE_CASES = [(m, s) for m, seqs in REFERENCE["methods"].items() for s in seqs]
 REFERENCE_FIELDS = {

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 import torch
 import torch.nn as nn
 
+from conftest import DATA
 from fusionvo.geometry import invert_transform, pose_vec_to_mat
 from fusionvo.models import (
     POSE_NETS,
@@ -23,8 +22,7 @@ from fusionvo.models import (
 )
 from fusionvo.models.resnet import StreamBatchNorm2d
 
-SHARED = Path(__file__).resolve().parents[2] / "shared"
-ENCODER_TSV = SHARED / "reference_checkpoints" / "monodepth2_encoder.tsv"
+ENCODER_TSV = DATA / "reference_checkpoints" / "monodepth2_encoder.tsv"
 H, W = 64, 192
 NAMES = list(POSE_NETS)
 

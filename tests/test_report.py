@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import yaml
 
-from conftest import load_experiment_script
+from conftest import DATA
 from fusionvo.report import (
     BASELINE_LABEL,
     PAPER_ORDER,
@@ -25,8 +25,7 @@ from fusionvo.report import (
     to_markdown,
 )
 
-SHARED = Path(__file__).resolve().parents[2] / "shared"
-PAPER_TABLE = json.loads((SHARED / "paper" / "tables.json").read_text())["fusion_variants_seq09_seq10"]
+PAPER_TABLE = json.loads((DATA / "paper" / "tables.json").read_text())["fusion_variants_seq09_seq10"]
 # The paper's row names for our fusion registry names.
 PAPER_ROW = {"rgb": "rgb", "depth": "depth", "early": "early", "late": "late", "middle": "middle",
              "mlf": "multi_layer"}
@@ -271,7 +270,6 @@ def test_cli_accepts_positional_and_key_value(study_dir: Path) -> None:
 @pytest.mark.slow
 def test_report_on_a_real_tiny_multirun(tiny_multirun: Path, tmp_path: Path) -> None:
     """The conftest sweep (fusion=rgb,mlf × debug_nan_steps=[],[0]) as fusionvo.train wrote it."""
-    import shutil
 
     sweep = tmp_path / "sweep"
     shutil.copytree(tiny_multirun, sweep, ignore=shutil.ignore_patterns("checkpoints", "csv", "wandb", "tensorboard"))
@@ -314,123 +312,3 @@ def test_report_on_a_real_tiny_multirun(tiny_multirun: Path, tmp_path: Path) -> 
     assert "mlf (debug_nan_steps=[]) − rgb (debug_nan_steps=[]) | 1 |" in markdown  # one seed: n.d.
     assert markdown.count("| failed: ") == sum(m["status"] != "ok" for m in jobs.values())
 
-
-def test_run_study_command_and_publish(study_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    run_study = load_experiment_script("run_study")
-    command = run_study.train_command(tmp_path / "sweep", 2, quick=True, extra=["trainer=gpu"])
-    assert command[1:6] == ["-m", "fusionvo.train", "-m", "experiment=fusion_study", f"hydra.sweep.dir={tmp_path / 'sweep'}"]
-    assert "seed=2" in command and "trainer.max_steps=2" in command and command[-1] == "trainer=gpu"
-    assert "hydra.sweep.subdir=seed2-${hydra.job.num}" in command  # one multirun per seed, one folder
-    # the quick run must never reuse (and so re-render) the default synthetic dataset folder
-    assert any(arg.startswith("data.root=") and "study_quick" in arg for arg in command)
-    assert "trainer.max_steps=2" not in run_study.train_command(tmp_path, 0, quick=False, extra=[])
-    # every job keeps its finished result when the study is run again; failures only on request
-    assert "skip_completed=true" in command and "skip_failed=true" in command
-    assert "resume_interrupted=true" in command  # and the job in flight goes on from its last.ckpt
-    assert "skip_failed=false" in run_study.train_command(tmp_path, 0, quick=False, extra=[], retry_failed=True)
-    # from the shared depth start, the depth net is held for the first steps
-    started = run_study.train_command(tmp_path, 0, quick=False, extra=[], depth_init=tmp_path / "start.ckpt")
-    assert f"model.depth_init={tmp_path / 'start.ckpt'}" in started and "model.depth_frozen_steps=200" in started
-    assert not any(arg.startswith("model.pose_init=") for arg in started)
-    posed = run_study.train_command(tmp_path, 0, quick=False, extra=[], depth_init=tmp_path / "start.ckpt",
-                                    pose_start=True)
-    assert f"model.pose_init={tmp_path / 'start.ckpt'}" in posed  # the depth start's rgb pose net
-    # the user's own value of a key the study sets wins (Hydra keeps a key's last value)
-    longer = run_study.train_command(tmp_path, 0, quick=False, extra=["model.depth_frozen_steps=400"],
-                                     depth_init=tmp_path / "start.ckpt")
-    assert dict(arg.split("=", 1) for arg in longer[4:])["model.depth_frozen_steps"] == "400"
-
-    def dry_run(*args: str) -> str:
-        capsys.readouterr()
-        assert run_study.main(["--dry-run", "--name", "dry", "--sweep-dir", str(tmp_path / "dry"), *args]) == 0
-        return capsys.readouterr().out
-    # the printed command is the one the study runs, start included (its path is known only later)
-    assert "model.depth_init=<depth start> model.depth_frozen_steps=200 model.pose_init=<depth start>" in dry_run(
-        "--pose-start", "--", "variant=rgb")
-    assert "model.depth_init" not in dry_run("--depth-start", "none")
-    # a start given after -- would differ from the one study.json records: one error line instead
-    for args, flag in ((["--", "model.depth_init=/a.ckpt"], "--depth-start PATH"),
-                       (["--pose-start", "--", "model.pose_init=/a.ckpt"], "give one")):
-        with pytest.raises(SystemExit) as stop:
-            run_study.main(["--dry-run", "--name", "dry", "--sweep-dir", str(tmp_path / "dry"), *args])
-        assert stop.value.code == 2 and flag in capsys.readouterr().err
-    assert f"model.depth_init={tmp_path / 'own.ckpt'}" in dry_run("--depth-start", str(tmp_path / "own.ckpt"))
-
-    results = tmp_path / "results" / "fusion_study"
-    with pytest.raises(FileNotFoundError, match="report.md not found"):
-        run_study.publish(study_dir, results, {})
-    make_report(study_dir, quiet=True)
-    (results / "stale.txt").parent.mkdir(parents=True)
-    (results / "stale.txt").write_text("from an older study")
-    written = run_study.publish(study_dir, results, {"name": "fusion_study", "seeds": [0, 1]})
-    assert sorted(p.relative_to(results).as_posix() for p in written) == [
-        "plots/rpe_conditions_10.png", "plots/trajectory_09.png", "plots/trajectory_10.png", "report.csv",
-        "report.md", "study.json"]
-    assert (results / "report.md").read_text() == (study_dir / "report.md").read_text()
-    assert json.loads((results / "study.json").read_text())["seeds"] == [0, 1]
-    assert not (results / "stale.txt").exists()
-
-
-def test_a_grid_over_a_study_row_shares_the_study_depth_start() -> None:
-    """``run_study.py -- variant=mlf fusion.lambda_reg=1e-4,1e-3``: the row and sweep overrides stay off the
-    depth start (composing them there raised Hydra's "ambiguous value"), so the grid reuses the study's start;
-    an override of the data or trainer still reaches it."""
-    from fusionvo.study import compose_pretrain_config, depth_start_fingerprint
-
-    run_study = load_experiment_script("run_study")
-    grid = ["variant=mlf", "fusion.lambda_reg=2e-5,1e-4", "fusion.pose_net.threshold=0.02,0.05",
-            "model.loss.lambda_gc=0.1,1.0", "experiment_name=exchange_grid", "data.batch_size=4"]
-    kept, left_out = run_study.depth_start_overrides(grid)
-    assert kept == ["data.batch_size=4"] and left_out == grid[:5]
-    fingerprint = depth_start_fingerprint(compose_pretrain_config(["data.batch_size=4"]))
-    assert depth_start_fingerprint(compose_pretrain_config(kept)) == fingerprint
-    assert depth_start_fingerprint(compose_pretrain_config([])) != fingerprint
-
-
-def test_job_records_archived_and_restored_elsewhere_give_the_same_report(study_dir: Path, tmp_path: Path) -> None:
-    """A study spread over sessions: the finished jobs' records go to experiments/results/<name>/jobs/
-    (no checkpoints), come back into a fresh sweep folder, and report exactly as the original."""
-    run_study = load_experiment_script("run_study")
-    (study_dir / "0" / "checkpoints").mkdir()
-    (study_dir / "0" / "checkpoints" / "best.ckpt").write_bytes(b"weights")
-    jobs = tmp_path / "results" / "fusion_study" / "jobs"
-    copied = run_study.archive_jobs(study_dir, jobs)
-    assert copied == sorted(str(i) for i in range(13))  # 12 ok + 1 failed; the killed job has nothing to keep
-    assert not (jobs / "0" / "checkpoints").exists() and (jobs / "0" / "metrics.json").is_file()
-    assert run_study.archive_jobs(study_dir, jobs) == []  # nothing new
-
-    elsewhere = tmp_path / "other_machine" / "sweep"
-    elsewhere.mkdir(parents=True)
-    (elsewhere / "5").mkdir()  # a job of this sweep killed in flight: the record replaces it
-    assert run_study.restore_jobs(jobs, elsewhere) == copied
-    assert run_study.restore_jobs(jobs, elsewhere) == []  # finished jobs are never overwritten
-    original = make_report(study_dir, quiet=True)["table"]
-    restored = make_report(elsewhere, quiet=True)["table"]
-    killed = {"13"}  # the job without metrics.json has no record to keep
-    kept = [(r.label, r.n, r.cells) for r in original.rows if {run.job for run in r.runs} != killed]
-    assert len(kept) == len(original.rows) - 1
-    assert [(r.label, r.n, r.cells) for r in restored.rows] == kept
-
-    make_report(study_dir, quiet=True)
-    run_study.publish(study_dir, jobs.parent, {"name": "fusion_study"})  # a new report keeps the records
-    assert sorted(p.name for p in jobs.iterdir()) == copied
-
-
-def test_report_only_publishes_which_jobs_finished_and_the_start_they_were_given(study_dir: Path,
-                                                                                  tmp_path: Path) -> None:
-    run_study = load_experiment_script("run_study")
-    sweep = tmp_path / "sweep"
-    shutil.copytree(study_dir, sweep)
-    for job in ("0", "1"):
-        metrics = json.loads((sweep / job / "metrics.json").read_text())
-        metrics["depth_init"] = "/m/data/depth_start/fp/depth_start_abc.ckpt"
-        (sweep / job / "metrics.json").write_text(json.dumps(metrics))
-    results = tmp_path / "results"
-    assert run_study.main(["--report-only", "--sweep-dir", str(sweep), "--results-dir", str(results)]) == 0
-    study = json.loads((results / "study.json").read_text())
-    assert study["finished_jobs"] == sorted(str(i) for i in range(13))  # the killed job 13 is not finished
-    assert study["seeds"] == [0, 1, 2]  # those of the finished jobs (mlf seed 2 failed), not --seeds' default
-    assert study["depth_start"] == {"source": "the jobs' model.depth_init",
-                                    "checkpoints": ["/m/data/depth_start/fp/depth_start_abc.ckpt"]}
-    assert (results / "report.md").is_file() and sorted(p.name for p in (results / "jobs").iterdir()) == \
-        study["finished_jobs"]

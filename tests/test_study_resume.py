@@ -1,9 +1,12 @@
-"""A study that survives interruption: a killed multirun, run again, keeps every job that had finished."""
+"""A study that survives interruption and travels: ``python -m fusionvo.study`` killed and run again keeps
+every job that had finished; job records go to ``<results>/jobs/`` and come back elsewhere; the study's
+meaning is ``conf/study/<name>.yaml``; ``study.commit`` trains from a worktree of one commit."""
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -11,13 +14,9 @@ import time
 from pathlib import Path
 
 import pytest
+from omegaconf import OmegaConf
 
-from conftest import compose_train, run_train_cli, tiny_train_overrides
-
-
-def _study_args(dataset: Path, sweep: Path) -> list[str]:
-    return ["-m", *tiny_train_overrides(dataset, max_steps=1), "fusion=rgb,depth,early", "skip_completed=true",
-            "callbacks.image_panels=null", "callbacks.last_checkpoint=null", f"hydra.sweep.dir={sweep}"]
+from conftest import CONF_DIR, REPO, compose_train, tiny_train_overrides
 
 
 def _status(job: Path) -> str | None:
@@ -27,33 +26,47 @@ def _status(job: Path) -> str | None:
         return None
 
 
+def _study(*args: str) -> list[str]:
+    return [sys.executable, "-m", "fusionvo.study", *args]
+
+
 @pytest.mark.slow
 def test_killed_study_run_again_keeps_the_finished_jobs(tiny_dataset: Path, tmp_path: Path) -> None:
-    sweep = tmp_path / "sweep"
-    args = _study_args(tiny_dataset, sweep)
-    proc = subprocess.Popen([sys.executable, "-m", "fusionvo.train", *args], cwd=tmp_path, start_new_session=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    sweep, results = tmp_path / "sweep", tmp_path / "results"
+    args = ["study.name=resume", "study.rows=[rgb,depth,early]", "study.start.use=false", f"sweep_dir={sweep}",
+            f"results_dir={results}", f"root_dir={tmp_path}", "--", *tiny_train_overrides(tiny_dataset, max_steps=1),
+            "callbacks.image_panels=null", "callbacks.last_checkpoint=null"]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(_study(*args), cwd=tmp_path, start_new_session=True, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 300
-    while _status(sweep / "0") is None and proc.poll() is None and time.monotonic() < deadline:
+    while _status(sweep / "seed0-0") is None and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.1)
-    os.killpg(proc.pid, signal.SIGKILL)  # job 1 is in flight (or about to start)
+    os.killpg(proc.pid, signal.SIGKILL)  # the study and its multirun; job 1 is in flight (or about to start)
     proc.wait()
-    assert _status(sweep / "0") == "ok" and _status(sweep / "2") is None, "the study ended before it was killed"
-    finished = (sweep / "0" / "metrics.json").read_bytes()
-    finished_ckpt = (sweep / "0" / "checkpoints" / "best.ckpt").stat().st_mtime_ns
+    assert _status(sweep / "seed0-0") == "ok" and _status(sweep / "seed0-2") is None, "the study ended before it was killed"
+    finished = (sweep / "seed0-0" / "metrics.json").read_bytes()
+    finished_ckpt = (sweep / "seed0-0" / "checkpoints" / "best.ckpt").stat().st_mtime_ns
 
-    result = run_train_cli(args, cwd=tmp_path, timeout=400)
+    result = subprocess.run(_study("resume=true", *args), cwd=tmp_path, env=env, capture_output=True, text=True,
+                            timeout=400)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
-    assert (sweep / "0" / "metrics.json").read_bytes() == finished  # not trained again
-    assert (sweep / "0" / "checkpoints" / "best.ckpt").stat().st_mtime_ns == finished_ckpt
+    assert (sweep / "seed0-0" / "metrics.json").read_bytes() == finished  # not trained again
+    assert (sweep / "seed0-0" / "checkpoints" / "best.ckpt").stat().st_mtime_ns == finished_ckpt
     assert "kept, not trained again" in (result.stdout + result.stderr)
-    records = [json.loads((sweep / str(n) / "metrics.json").read_text()) for n in range(3)]
+    records = [json.loads((sweep / f"seed0-{n}" / "metrics.json").read_text()) for n in range(3)]
     assert [r["status"] for r in records] == ["ok", "ok", "ok"]
     assert [r["fusion"] for r in records] == ["rgb", "depth", "early"]
     for record in records:  # each job says what produced it
         assert len(record["provenance"]["commit"] or "x" * 40) == 40
         assert record["provenance"]["versions"]["torch"] and record["provenance"]["hardware"]["cpu_count"] >= 1
+    # published: the report, the job records (no checkpoints), and what ran
+    assert sorted(p.name for p in (results / "jobs").iterdir()) == ["seed0-0", "seed0-1", "seed0-2"]
+    assert not (results / "jobs" / "seed0-0" / "checkpoints").exists() and (results / "report.md").is_file()
+    study = json.loads((results / "study.json").read_text())
+    assert study["sweep_dir"] == "sweep" and study["study"]["rows"] == ["rgb", "depth", "early"]
+    assert study["command"].startswith("python -m fusionvo.study resume=true study.name=resume")
+    assert study["code_digest"] and study["depth_start"] is None and study["finished_jobs"] == ["seed0-0", "seed0-1", "seed0-2"]
 
 
 def test_a_job_is_kept_only_for_the_same_config_and_a_failure_only_unless_retried(tiny_dataset: Path,
@@ -93,5 +106,188 @@ def test_a_job_is_kept_from_another_checkout_and_whatever_its_image_logging(tiny
 
     here = hashed(tmp_path / "checkout_a")
     assert hashed(tmp_path / "checkout_b") == here
-    assert hashed(tmp_path / "checkout_b", "callbacks.image_panels.every_n_steps=7", "model.compile=true") == here
+    assert hashed(tmp_path / "checkout_b", "callbacks.image_panels.every_n_steps=7", "callbacks.progress_bar=null") == here
     assert hashed(tmp_path / "checkout_a", "model.depth_frozen_steps=3") != here  # what it learns: kept apart
+
+
+# ------------------------------------------------------------------------------- the study's config
+
+
+def test_the_default_study_trains_what_its_yaml_says(tmp_path: Path) -> None:
+    """Rows, seeds, the frozen depth steps and the pose start rule of every job come from
+    conf/study/default.yaml (the job configs composed, nothing trained)."""
+    from fusionvo.study import compose_job, jobs, load_study, multirun_command
+
+    yaml = OmegaConf.load(CONF_DIR / "study" / "default.yaml")
+    study, options, choice = load_study()
+    assert choice == "default" and not options.resume and study.name == yaml.name == "fusion_study"
+    assert (list(study.rows), list(study.seeds), study.design) == (list(yaml.rows), list(yaml.seeds), "joint")
+    start = tmp_path / "start.ckpt"
+    listed = jobs(study, start)
+    assert [(j.row, j.seed) for j in listed] == [(row, seed) for seed in yaml.seeds for row in yaml.rows]
+    assert [j.name for j in listed[:2]] == [f"seed{yaml.seeds[0]}-0", f"seed{yaml.seeds[0]}-1"]
+    for job in listed:
+        cfg = compose_job(job, root_dir=tmp_path)
+        variant = OmegaConf.load(CONF_DIR / "variant" / f"{job.row}.yaml")
+        assert cfg.variant_name == variant.variant_name and cfg.seed == job.seed
+        assert cfg.experiment_name == yaml.experiment
+        assert cfg.model.depth_init == str(start) and cfg.model.depth_frozen_steps == yaml.depth_frozen_steps == 200
+        assert yaml.pose_init == "none" and cfg.model.pose_init is None
+    command = multirun_command(study, 0, tmp_path / "sweep", start)
+    assert f"variant={','.join(yaml.rows)}" in command and "hydra.sweep.subdir=seed0-${hydra.job.num}" in command
+    assert {"skip_completed=true", "skip_failed=true", "resume_interrupted=true"} <= set(command)
+    # the pose start rule and no shared start
+    posed, _, _ = load_study(["study.pose_init=start"])
+    assert compose_job(jobs(posed, start)[0], root_dir=tmp_path).model.pose_init == str(start)
+    fresh, _, _ = load_study(["study.start.use=false"])
+    assert not any(o.startswith(("model.depth_init", "model.depth_frozen_steps")) for o in jobs(fresh, None)[0].overrides)
+    # study=quick: the same rows and start, 2 steps on a tiny set of its own, its own results folder
+    quick, _, choice = load_study(["study=quick", "study.seeds=[0,1,2]"], ["trainer=gpu"])
+    assert choice == "quick" and quick.name == "fusion_study_quick" and quick.rows == study.rows
+    assert quick.seeds == (0, 1, 2) and quick.overrides[-1] == "trainer=gpu" and "trainer.max_steps=2" in quick.overrides
+    assert any(o.startswith("data.root=") and "study_quick" in o for o in quick.overrides)
+
+
+def test_what_the_study_sets_itself_is_one_error_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from fusionvo.study.__main__ import main
+    from fusionvo.study.spec import depth_start_overrides, load_study
+
+    for args, says in ((["--", "variant=mlf"], "give it as study.rows"), (["--", "seed=1"], "study.seeds"),
+                       (["--", "model.depth_init=/a.ckpt"], "study.start"),
+                       (["--", "model.depth_frozen_steps=400"], "study.depth_frozen_steps"),
+                       (["study.design=controlled"], "today's design is joint"),
+                       (["study.test.data=kitti"], "today's protocol is test_split"),
+                       (["study.pose_init=start", "study.start.use=false"], "not with study.start.use=false"),
+                       (["study.rows=[mlf,nope]"], "'nope' is no conf/variant/ option"), (["--quick"], "study=quick")):
+        with pytest.raises(SystemExit) as stop:
+            main(["dry_run=true", f"root_dir={tmp_path}", *args])
+        assert stop.value.code == 2 and says in capsys.readouterr().err, args
+    # the printed commands are those the study runs, the start included (its path is known only later)
+    assert main(["dry_run=true", f"root_dir={tmp_path}", "study.pose_init=start"]) == 0
+    assert "model.depth_init=<depth start> model.depth_frozen_steps=200 model.pose_init=<depth start>" in \
+        capsys.readouterr().out
+    assert main(["dry_run=true", f"root_dir={tmp_path}", "study.start.use=false"]) == 0
+    assert "model.depth_init" not in capsys.readouterr().out
+    # a grid over one row shares the study's start: the row and sweep overrides stay off it
+    grid = ["fusion.lambda_reg=2e-5,1e-4", "fusion.pose_net.threshold=0.02,0.05", "experiment_name=exchange_grid",
+            "data.batch_size=4"]
+    study, _, _ = load_study(["study.rows=[mlf]"], grid)
+    assert depth_start_overrides(study.overrides) == (["data.batch_size=4"], grid[:3])
+
+
+# --------------------------------------------------------------------------------- job records
+
+
+def _job(folder: Path, status: str = "ok", seed: int = 0) -> Path:
+    (folder / ".hydra").mkdir(parents=True)
+    (folder / "checkpoints").mkdir()
+    (folder / "trajectories").mkdir()
+    (folder / "metrics.json").write_text(json.dumps({"status": status, "fusion": "rgb", "seed": seed}))
+    (folder / "config.yaml").write_text("seed: 0\n")
+    (folder / ".hydra" / "overrides.yaml").write_text("- variant=rgb\n")
+    (folder / "checkpoints" / "best.ckpt").write_bytes(b"weights")
+    (folder / "trajectories" / "09.txt").write_text("1 0 0 0 0 1 0 0 0 0 1 0\n")
+    return folder
+
+
+def test_job_records_are_copied_whole_and_come_back_elsewhere(tmp_path: Path) -> None:
+    from fusionvo.study.records import archive_jobs, finished_jobs, replace_folder, restore_jobs
+
+    sweep, jobs = tmp_path / "sweep", tmp_path / "results" / "jobs"
+    _job(sweep / "seed0-0")
+    _job(sweep / "seed0-1", status="failed")
+    (sweep / "seed0-2").mkdir()  # killed in flight: nothing to keep
+    assert archive_jobs(sweep, jobs) == ["seed0-0", "seed0-1"] and archive_jobs(sweep, jobs) == []
+    assert not (jobs / "seed0-0" / "checkpoints").exists()
+    assert (jobs / "seed0-0" / "trajectories" / "09.txt").is_file() and (jobs / "seed0-0" / ".hydra" / "overrides.yaml").is_file()
+    (sweep / "seed0-1" / "metrics.json").write_text(json.dumps({"status": "ok", "seed": 0}))  # retried
+    assert archive_jobs(sweep, jobs) == ["seed0-1"] and _status(jobs / "seed0-1") == "ok"
+    # a copy cut off half-way leaves the old record whole, and its hidden folder is no job
+    def cut_off(tmp: Path) -> None:
+        (tmp / "metrics.json").write_text("{")
+        raise KeyboardInterrupt
+    with pytest.raises(KeyboardInterrupt):
+        replace_folder(jobs / "seed0-0", cut_off)
+    assert _status(jobs / "seed0-0") == "ok" and sorted(p.name for p in jobs.iterdir()) == ["seed0-0", "seed0-1"]
+    (jobs / ".seed0-9.x.tmp").mkdir()
+    (jobs / ".seed0-9.x.tmp" / "metrics.json").write_text(json.dumps({"status": "ok"}))
+    assert [p.name for p in finished_jobs(jobs)] == ["seed0-0", "seed0-1"]
+    # another checkout: the records replace a killed job's folder, never a finished job
+    elsewhere = tmp_path / "other" / "sweep"
+    (elsewhere / "seed0-0").mkdir(parents=True)
+    assert restore_jobs(jobs, elsewhere) == ["seed0-0", "seed0-1"] and restore_jobs(jobs, elsewhere) == []
+    assert sorted(p.name for p in elsewhere.iterdir()) == ["seed0-0", "seed0-1"]
+
+
+def test_report_only_publishes_the_report_and_what_the_jobs_hold(tmp_path: Path) -> None:
+    from fusionvo.study.runner import publish, run
+    from fusionvo.study.spec import Options, load_study
+    from fusionvo.utils.provenance import code_digest
+
+    sweep, results = tmp_path / "logs" / "study" / "fusion_study" / "2026-01-01_00-00-00", tmp_path / "results"
+    block = {"09": {"ate_rmse": 1.0, "t_rel": 2.0, "r_rel": 3.0, "rpe_trans": 0.1, "rpe_rot": 0.2}}
+    for num, (fusion, seed) in enumerate([("rgb", 0), ("mlf", 0), ("rgb", 1)]):
+        (sweep / f"seed{seed}-{num}").mkdir(parents=True)
+        (sweep / f"seed{seed}-{num}" / "metrics.json").write_text(json.dumps(
+            {"fusion": fusion, "variant": fusion, "seed": seed, "status": "ok", "test": {**block, "average": block["09"]},
+             "depth_init": "/m/data/depth_start/fp/depth_start_abc.ckpt"}))
+    with pytest.raises(FileNotFoundError, match="report.md not found"):
+        publish(sweep, results, {})
+    (results / "stale.txt").parent.mkdir(parents=True)
+    (results / "stale.txt").write_text("from an older study")
+    study, _, _ = load_study()
+    assert run(study, Options(report_only=True, results_dir=str(results), root_dir=str(tmp_path))) == 0  # latest sweep
+    published = json.loads((results / "study.json").read_text())
+    assert published["sweep_dir"] == "logs/study/fusion_study/2026-01-01_00-00-00" and published["seeds"] == [0, 1]
+    assert published["finished_jobs"] == ["seed0-0", "seed0-1", "seed1-2"] and published["report_only"]
+    assert published["depth_start"] == {"source": "the jobs' model.depth_init",
+                                        "checkpoints": ["/m/data/depth_start/fp/depth_start_abc.ckpt"]}
+    assert published["code_digest"] == code_digest(REPO) and published["config"] == "conf/study/default.yaml"
+    assert (results / "report.md").read_text() == (sweep / "report.md").read_text()
+    assert not (results / "stale.txt").exists() and sorted(p.name for p in (results / "jobs").iterdir()) == \
+        published["finished_jobs"]
+    assert not [p for p in results.rglob(".*") if p.name != ".hydra"]  # every file renamed into place
+
+
+# ----------------------------------------------------------------------------------- one commit
+
+
+def test_a_study_commit_trains_from_a_worktree_of_it(tmp_path: Path) -> None:
+    """A worktree of the commit (made once, then reused), whose package and configs the jobs and the
+    shared start run."""
+    import torch
+
+    from fusionvo.study import compose_job, compose_pretrain_config, depth_start_fingerprint, jobs, load_study
+    from fusionvo.study.checkout import study_code
+    from fusionvo.study.runner import resolve_start
+    from fusionvo.utils.provenance import code_digest
+
+    if shutil.which("git") is None:
+        pytest.skip("no git on this machine")
+    repo, root = tmp_path / "repo", tmp_path / "root"
+    shutil.copytree(CONF_DIR, repo / "conf")
+    shutil.copytree(REPO / "src" / "fusionvo", repo / "src" / "fusionvo", ignore=shutil.ignore_patterns("__pycache__"))
+    pretrain = repo / "conf" / "experiment" / "depth_pretrain.yaml"  # the commit's start: 3 steps
+    assert "max_steps: 3400" in pretrain.read_text()
+    pretrain.write_text(pretrain.read_text().replace("max_steps: 3400", "max_steps: 3"))
+    git = ["git", "-c", "user.name=study", "-c", "user.email=study@example.org", "-c", "commit.gpgsign=false"]
+    for command in (["init", "-q"], ["add", "-A"], ["commit", "-q", "-m", "the study's code"]):
+        subprocess.run([*git, *command], cwd=repo, check=True, capture_output=True)
+    sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True, text=True).stdout.strip()
+    code = study_code("HEAD", repo=repo, under=root / "logs" / "study" / "worktrees")
+    assert code.worktree and code.commit == sha and code.root == root / "logs" / "study" / "worktrees" / sha
+    assert code.conf_dir == code.root / "conf" and code.digest() == code_digest(code.root) != code_digest(REPO)
+    assert study_code(sha[:10], repo=repo, under=code.root.parent) == code  # reused
+    assert code.env()["PYTHONPATH"].split(os.pathsep)[0] == str(code.root / "src")
+    with pytest.raises(ValueError, match="study.commit=nope: no such commit"):
+        study_code("nope", repo=repo, under=code.root.parent)
+    study, _, _ = load_study([f"study.commit={sha}"])
+    assert compose_job(jobs(study, None)[0], code.conf_dir, root).trainer.max_steps == 700
+    # the start is composed and found by the worktree's code: its 3-step config names this cache entry
+    fingerprint = depth_start_fingerprint(compose_pretrain_config(["trainer.max_steps=3"], root))
+    cached = root / "data" / "depth_start" / fingerprint
+    cached.mkdir(parents=True)
+    torch.save({"state_dict": {"depth_net.w": torch.ones(1)}}, cached / "depth_start.ckpt")
+    (cached / "depth_start.json").write_text(json.dumps({"fingerprint": fingerprint}))
+    ckpt, record = resolve_start(study, root, code)
+    assert ckpt.parent == cached and ckpt.name.startswith("depth_start_") and record["reused"]

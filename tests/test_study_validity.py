@@ -200,23 +200,26 @@ def test_a_start_trained_in_another_depth_range_or_input_is_one_error_naming_bot
                                 "model.min_depth=0.01"], run_dir=tmp_path / "bare"))
 
 
-def test_the_depth_input_option_at_its_default_keeps_recorded_hashes() -> None:
-    """``model.depth_net.normalize_input`` came after studies and depth starts were recorded: at ``fixed``
-    their config hash and the start's fingerprint are those of a config without the key."""
-    from omegaconf import open_dict
+def test_the_start_fingerprint_is_the_identity_of_what_the_start_learns(tmp_path: Path) -> None:
+    """The shared start's cache key: the learning sections of the pretraining config's identity and the
+    data's identity; where the checkout lies and how fast the data loads leave it as it is."""
+    from fusionvo.study import (
+        FINGERPRINT_SECTIONS,
+        compose_pretrain_config,
+        depth_start_fingerprint,
+        start_identity,
+    )
 
-    from fusionvo.study import compose_pretrain_config, depth_start_fingerprint
-    from fusionvo.utils.provenance import config_hash
-
-    cfg = compose_pretrain_config()
-    before = cfg.copy()
-    with open_dict(before):
-        del before.model.depth_net["normalize_input"]
-    assert depth_start_fingerprint(cfg) == depth_start_fingerprint(before)
-    assert config_hash(cfg) == config_hash(before)
-    other = compose_pretrain_config(["model.depth_net.normalize_input=per_image"])
-    assert depth_start_fingerprint(other) != depth_start_fingerprint(cfg)
-    assert config_hash(other) != config_hash(cfg)
+    cfg = compose_pretrain_config([], tmp_path / "a")
+    fingerprint = depth_start_fingerprint(cfg)
+    learned = start_identity(cfg)
+    assert set(learned) == {*FINGERPRINT_SECTIONS, "data_identity"} and "root" not in learned["data"]
+    assert depth_start_fingerprint(compose_pretrain_config([], tmp_path / "b")) == fingerprint
+    assert depth_start_fingerprint(compose_pretrain_config(["data.num_workers=2", "logger=tensorboard",
+                                                            "callbacks.image_panels=null"], tmp_path / "a")) == fingerprint
+    for learns in ("model.depth_net.normalize_input=per_image", f"model.pose_init={tmp_path / 'start.ckpt'}",
+                   "data.synthetic.seed=1", "trainer.max_steps=5"):
+        assert depth_start_fingerprint(compose_pretrain_config([learns], tmp_path / "a")) != fingerprint, learns
 
 
 def _rgb_pose_checkpoint(path: Path, name: str = "rgb") -> dict[str, torch.Tensor]:
@@ -461,6 +464,7 @@ def test_the_depth_start_is_cached_and_remade_when_its_config_changes(tmp_path: 
     again, record = ensure_depth_start(["trainer.max_steps=3"], cache_root=cache, root_dir=tmp_path, train=fake_train)
     assert again == first and record["reused"] and len(calls) == 1  # nothing retrained
     assert json.loads((first.parent / "depth_start.json").read_text())["fingerprint"] == first.parent.name
+    assert not [p.name for p in first.parent.iterdir() if p.name.startswith(".")]  # no temporary file left
     # a changed pretraining config or changed data make a new start; where the data lies does not
     other, record = ensure_depth_start(["trainer.max_steps=4"], cache_root=cache, root_dir=tmp_path, train=fake_train)
     assert other != first and not record["reused"] and len(calls) == 2
@@ -506,32 +510,11 @@ def test_an_interrupted_depth_start_goes_on_from_its_last_checkpoint(tmp_path: P
     assert seen[-1] is None
     commands = []
     exited = mock.Mock(returncode=1)
-    with mock.patch("fusionvo.study.subprocess.run", side_effect=lambda cmd: commands.append(cmd) or exited):
+    with mock.patch("fusionvo.study.start.subprocess.run",
+                    side_effect=lambda cmd, **kwargs: commands.append(cmd) or exited):
         with pytest.raises(RuntimeError, match="wrote no"):
             run_pretrain([], tmp_path / "nothing")
     assert "resume_interrupted=true" in commands[0]  # the pretraining run itself resumes
-
-
-def test_pose_init_off_leaves_the_job_hash_and_the_depth_start_fingerprint_as_before(tiny_dataset: Path,
-                                                                                      tmp_path: Path) -> None:
-    """The key came after the study was recorded: at null it must not change a job's config hash (the
-    recorded jobs are kept on resume) nor the depth start's fingerprint (the cached start is reused)."""
-    from omegaconf import open_dict
-
-    from fusionvo.study import compose_pretrain_config, depth_start_fingerprint
-    from fusionvo.utils.provenance import config_hash
-
-    cfg = compose_train(tiny_train_overrides(tiny_dataset), run_dir=tmp_path / "run")
-    pretrain = compose_pretrain_config([], tmp_path)
-    hashes = (config_hash(cfg), depth_start_fingerprint(pretrain))
-    for config in (cfg, pretrain):
-        assert config.model.pose_init is None
-        with open_dict(config):
-            del config.model["pose_init"]  # the config as it was before the key existed
-    assert (config_hash(cfg), depth_start_fingerprint(pretrain)) == hashes
-    with open_dict(cfg):
-        cfg.model.pose_init = str(tmp_path / "start.ckpt")
-    assert config_hash(cfg) != hashes[0]
 
 
 def test_depth_frozen_steps_keep_the_depth_start(tiny_dataset: Path, tmp_path: Path) -> None:

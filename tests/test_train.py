@@ -265,10 +265,10 @@ def test_training_lowers_the_loss_on_held_out_frames(tiny_dataset: Path, tmp_pat
 
 def test_a_failing_single_run_exits_non_zero_with_one_clear_line(tmp_path: Path) -> None:
     empty_root = tmp_path / "kitti"
-    empty_root.mkdir()  # exists (passes validate_config) but holds no sequences/
+    empty_root.mkdir()  # exists (passes validate_config) but holds no sequences/: bad input found mid-run
     run_dir = tmp_path / "run"
     result = run_train_cli(["data=kitti", f"data.root={empty_root}", f"hydra.run.dir={run_dir}"], cwd=tmp_path)
-    assert result.returncode == 1, result.stdout[-2000:] + result.stderr[-2000:]
+    assert result.returncode == 2, result.stdout[-2000:] + result.stderr[-2000:]
     errors = [line for line in result.stderr.splitlines() if line.startswith("error: ")]
     assert len(errors) == 1 and str(empty_root) in errors[0] and "sequences" in errors[0], result.stderr
     assert result.stderr.strip().endswith(errors[0]) and "Traceback" not in result.stderr

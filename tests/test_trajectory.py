@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import DATA
 from fusionvo.trajectory import (
     chain_relative_poses,
     find_sequence_files,
@@ -18,7 +19,7 @@ from fusionvo.trajectory import (
     sequence_name,
 )
 
-KITTI = Path(__file__).resolve().parents[2] / "shared" / "kitti_odometry"
+KITTI = DATA / "kitti_odometry"
 
 
 def random_motions(n: int, seed: int = 0) -> np.ndarray:

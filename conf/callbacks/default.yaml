@@ -31,10 +31,14 @@ lr_monitor:
   _target_: lightning.pytorch.callbacks.LearningRateMonitor
   logging_interval: step
 progress_bar:
-  _target_: lightning.pytorch.callbacks.RichProgressBar
+  # Lightning's rich bar with the whole run's step and ETA beside the epoch's
+  _target_: fusionvo.callbacks.progress.RunProgressBar
   refresh_rate: 1
+run_plan:
+  # the planned steps up front, then the measured time a step and the estimated end
+  _target_: fusionvo.callbacks.progress.RunPlan
 model_summary:
-  _target_: lightning.pytorch.callbacks.RichModelSummary
+  _target_: fusionvo.callbacks.summary.ParameterSummary
   max_depth: 1
 image_panels:
   # to the dashboards: input, disparity, warped sources and auto-mask every N training steps (0:

@@ -1,6 +1,6 @@
 # @package _global_
 # The study's shared start: depth net + RGB pose net trained once on the training split, the analogue
-# of the ImageNet start that KITTI work assumes. experiments/run_study.py runs it when its cache
+# of the ImageNet start that KITTI work assumes. python -m fusionvo.study runs it when its cache
 # (data/depth_start/<fingerprint>/) lacks it and starts every variant from its depth net
 # (model.depth_init=...). By hand:
 #   python -m fusionvo.train experiment=depth_pretrain
@@ -20,17 +20,14 @@ data:
   # frame, which leaves the photometric loss little to say about far depth
   frame_stride: 2
 
-# synthetic_quick's 16-bit row (lr 1e-4) on any machine, with its own steps below: the start's fingerprint,
-# and so its cache, do not depend on the precision's step budget
-step_budget:
-  selected: ${step_budget.16-bit}
-
 trainer:
   max_steps: 3400
   max_time: null
   val_check_interval: 300
 
 model:
+  optimizer:
+    lr: 1.0e-4
   exchange_lr_scale: null   # pinned, as fusion.lambda_reg
   select_on: rpe_rot
   scheduler:

@@ -11,21 +11,27 @@ defaults:
 experiment_name: fusion_study
 
 fusion:
-  # from the study's depth start (run_study.py): λ3 1e-4 with the γ at 5e-3 exchanged 41 % (layer 4 all,
-  # layer 3 partly, layers 1-2 none) with test t_rel 12.5 (experiments/results/exchange_cpu.md)
+  # from the shared start, λ3 1e-4 with the γ at 50x exchanges part of layers 3-4
+  # (experiments/results/exchange_cpu.md)
   lambda_reg: 1.0e-4
+
+# 700 steps at lr 1e-4 from the shared start (conf/study/default.yaml hands it over)
+trainer:
+  max_steps: 700
+  val_check_interval: 140
 
 model:
   exchange_lr_scale: 50
+  optimizer:
+    lr: 1.0e-4
+  scheduler:
+    milestones: [450]
 
-# Every variant gets synthetic_quick's full 700-step schedule whatever the precision, and no time guard:
-# the guard and the shorter 32-bit schedule are for make train's 20-min budget (the guard cut the slower
-# two-stream nets short: late 581, middle 580 steps in the 2026-12-13 run).
-step_budget:
-  selected: ${step_budget.16-bit}
-
-trainer:
-  max_time: null
+callbacks:
+  image_panels:
+    every_n_steps: 140
+  last_checkpoint:
+    every_n_train_steps: 140
 
 hydra:
   mode: MULTIRUN

@@ -1,8 +1,8 @@
-# CPU: bf16 autocast where the CPU has native bf16 (AMX or AVX-512 BF16 make bf16 convs several times
-# faster than fp32), fp32 where it has not (AVX2 only: there bf16 runs 11-13x slower; fusionvo.utils.hardware).
+# CPU, fp32: the same numbers on every CPU. trainer.precision=bf16-mixed is about twice as fast where the
+# CPU has native bf16 kernels (AVX-512 bf16 or AMX) and many times slower where it has not (AVX2 only).
 defaults:
   - default
 
 accelerator: cpu
 devices: 1
-precision: ${precision_auto:cpu}
+precision: 32-true

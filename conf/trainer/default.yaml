@@ -19,5 +19,6 @@ gradient_clip_val: null
 # bit-identical CPU runs for a fixed seed (see tests/test_train.py::test_fixed_seed_is_deterministic)
 deterministic: true
 benchmark: false
-enable_model_summary: true
+# the summary is callbacks.model_summary (Lightning's default one would print a second)
+enable_model_summary: false
 enable_progress_bar: true

@@ -8,13 +8,14 @@ need them: the checkpoint the test stage uses, the config handed to the loggers,
 from __future__ import annotations
 
 import logging
+import warnings
 from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
 from fusionvo.utils.cli import root_cause
-from fusionvo.utils.hardware import FALLBACK_PRECISION, warn_if_slow_precision  # registers ${precision_auto:}
+from fusionvo.utils.hardware import FALLBACK_PRECISION, warn_if_slow_precision
 
 log = logging.getLogger(__name__)
 
@@ -44,10 +45,30 @@ def instantiate_all(section: DictConfig | None, what: str) -> list[Any]:
     return objects
 
 
+#: Library lines that say nothing about the run (a deprecation inside Lightning; the module's own EMA
+#: callback announced as overriding itself at every stage).
+NOISE = (r".*isinstance\(treespec, LeafSpec\)", r"The following callbacks returned in `LightningModule.configure_callbacks`")
+
+
+class _DropNoise(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.getMessage()).startswith(NOISE[1])
+
+
+def quiet_library_noise() -> None:
+    """Silence the :data:`NOISE` lines (idempotent); Lightning's other messages stay."""
+    warnings.filterwarnings("ignore", message=NOISE[0])
+    rank_zero = logging.getLogger("lightning.pytorch.utilities.rank_zero")
+    if not any(isinstance(f, _DropNoise) for f in rank_zero.filters):
+        rank_zero.addFilter(_DropNoise())
+
+
 def build_trainer(cfg: DictConfig):
     """The Lightning Trainer with the configured callbacks and loggers."""
     from hydra.utils import instantiate
     from lightning.pytorch.callbacks import ProgressBar
+
+    quiet_library_noise()
 
     callbacks = instantiate_all(cfg.get("callbacks"), "callback")
     if not cfg.trainer.get("enable_progress_bar", True):

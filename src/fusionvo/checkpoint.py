@@ -10,7 +10,11 @@ dict :func:`save_model_checkpoint` writes) with
 * ``fusionvo``: ``{"pose_net": {"name": ..., **kwargs}, "depth_net": {...}, "image_size": [H, W],
   "min_depth": 0.1, "max_depth": 100.0, ...}`` (plain Python types only).
 
-Loading needs neither Lightning nor the training code.
+Loading needs neither Lightning nor the training code. Every checkpoint fusionvo reads (``odometry ckpt=``,
+``train ckpt_path=``, ``model.depth_init``/``model.pose_init``, the study's start, ``convert``'s inputs,
+ImageNet weights, ``resume_interrupted``) goes through :func:`read_checkpoint`: a truncated file, one that
+is no checkpoint, another project's or one of the wrong fusion is a :class:`CheckpointError`, one line
+naming the file.
 """
 
 from __future__ import annotations
@@ -19,16 +23,122 @@ import math
 import pickle
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import torch
 import torch.nn as nn
 
 from fusionvo.models import POSE_NETS, DepthNet, PoseNet, build_pose_net, pose_net_kwargs, start_from_rgb_pose
+from fusionvo.utils.atomic import atomic_save
 
 META_KEY = "fusionvo"
 EMA_KEY = "fusionvo_ema"  # fusionvo.ema.WeightEMA state of a training checkpoint (the evaluated weights)
 NET_PREFIXES = ("depth_net.", "pose_net.")
+ZIP_MAGIC = b"PK\x03\x04"  # torch.save's format since torch 1.6 is a zip archive
+# what a full training checkpoint holds beyond a weights-only one (save_weights_only, best.ckpt)
+RESUME_KEYS = ("optimizer_states", "loops", "global_step")
+
+
+def kept_previous(path: str | Path) -> Path:
+    """Where the file a new ``path`` replaces is kept: ``last.ckpt`` -> ``last.prev.ckpt``."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.prev{path.suffix}")
+
+
+class CheckpointError(ValueError):
+    """A file that cannot serve as the checkpoint asked for; the message is one line naming the file."""
+
+
+def _short(err: BaseException, limit: int = 160) -> str:
+    """``err``'s message as a short phrase: its first line, cut at the first sentence when long."""
+    lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+    text = lines[0] if lines else type(err).__name__
+    if len(text) > limit and ". " in text:
+        text = text.split(". ", 1)[0]
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _torch_load(path: Path, map_location: str | torch.device, mmap: bool, trusted: bool) -> Any:
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True, mmap=mmap)
+    except pickle.UnpicklingError:
+        if not trusted:
+            raise
+        # Lightning checkpoints may carry OmegaConf hyper-parameters, which the safe loader refuses.
+        return torch.load(path, map_location=map_location, weights_only=False, mmap=mmap)
+
+
+def read_checkpoint(
+    path: str | Path,
+    *,
+    expect: Literal["fusionvo", "state_dict", "mapping"] = "fusionvo",
+    fusion: str | None = None,
+    resume: bool = False,
+    label: str | None = None,
+    map_location: str | torch.device = "cpu",
+    mmap: bool = False,
+) -> dict[str, Any]:
+    """Load the checkpoint at ``path``: the one reader of every checkpoint fusionvo is given.
+
+    Args:
+        expect: ``"fusionvo"``: a fusionvo or Lightning checkpoint with the ``fusionvo`` meta and a
+            ``state_dict``; ``"state_dict"``: a ``state_dict`` entry, the meta optional (a start's bare
+            state dict); ``"mapping"``: any dict, e.g. a torchvision or MLF-VO release state dict (read
+            with the safe loader only, never unpickling arbitrary objects).
+        fusion: the fusion the checkpoint's pose net must be (its meta's ``pose_net.name``).
+        resume: it must be a full training checkpoint (optimiser and loop state), not a weights-only one.
+        label: how errors name the file (default: the path), e.g. ``"model.depth_init='x.ckpt'"``.
+        mmap: map the tensors instead of reading them (a cheap look at a big checkpoint).
+
+    Raises:
+        FileNotFoundError: no such file.
+        CheckpointError: truncated, not a checkpoint, not a fusionvo checkpoint, of another fusion, or
+            weights only where ``resume`` needs a resume point; one line naming the file.
+    """
+    path = Path(path)
+    name = label or str(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{name}: no such checkpoint file")
+    with path.open("rb") as handle:
+        head = handle.read(len(ZIP_MAGIC))
+    if not head:
+        raise CheckpointError(f"{name} is not a checkpoint: the file is empty")
+    is_zip = head == ZIP_MAGIC
+    try:
+        checkpoint = _torch_load(path, map_location, mmap and is_zip, trusted=expect != "mapping")
+    except Exception as err:  # noqa: BLE001 - torch.load raises anything from KeyError to RuntimeError
+        reason = _short(err)
+        if is_zip and ("zip archive" in reason or "central directory" in reason or isinstance(err, EOFError)):
+            raise CheckpointError(f"{name} is truncated or not a zip archive (torch.load: {reason})") from None
+        if not is_zip:
+            reason = f"no torch zip archive (it starts with {head!r}; torch.load: {reason})"
+        raise CheckpointError(f"{name} is not a checkpoint: {reason}") from None
+    if not isinstance(checkpoint, dict):
+        raise CheckpointError(f"{name} is not a checkpoint: it holds a {type(checkpoint).__name__}, not a dict")
+    if expect == "mapping":
+        return checkpoint
+    meta = checkpoint.get(META_KEY)
+    if expect == "fusionvo" and not isinstance(meta, Mapping):
+        raise CheckpointError(f"{name}: not a fusionvo checkpoint: it has no fusionvo meta (a {META_KEY!r} entry "
+                              "with the net kwargs, as save_model_checkpoint and the training system write)")
+    if not isinstance(checkpoint.get("state_dict"), Mapping):
+        raise CheckpointError(f"{name} has no 'state_dict' entry: not a fusionvo or Lightning checkpoint")
+    if fusion is not None:
+        if not isinstance(meta, Mapping):
+            raise CheckpointError(f"{name} has no fusionvo meta: not a fusionvo checkpoint")
+        own = (meta.get("pose_net") or {}).get("name")
+        if own != fusion:
+            raise CheckpointError(f"{name} is a fusion={own} checkpoint; expected {fusion}")
+    if resume and any(key not in checkpoint for key in RESUME_KEYS):
+        raise CheckpointError(f"{name} holds weights only (a best.ckpt): it cannot serve as a resume point; "
+                              "resume from a last.ckpt")
+    return checkpoint
+
+
+def check_run_checkpoint(path: str | Path, fusion: str, resume: bool) -> None:
+    """``train ckpt_path=``, before anything is built: a fusionvo checkpoint of ``fusion`` (``resume``: one
+    a fit can go on from, i.e. a ``last.ckpt``), else one :class:`CheckpointError` naming it."""
+    read_checkpoint(path, fusion=fusion, resume=resume, label=f"ckpt_path={str(path)!r}", mmap=True)
 
 
 def _plain(value: Any, where: str) -> Any:
@@ -107,24 +217,13 @@ def _prefixed_state(prefix: str, net: nn.Module) -> dict[str, torch.Tensor]:
 def save_model_checkpoint(
     path: str | Path, depth_net: DepthNet, pose_net: PoseNet, meta: Mapping[str, Any]
 ) -> Path:
-    """Write ``{"state_dict": {depth_net.*, pose_net.*}, "fusionvo": meta}`` to ``path``."""
+    """Write ``{"state_dict": {depth_net.*, pose_net.*}, "fusionvo": meta}`` to ``path`` (atomically)."""
     meta = _plain(dict(meta), "meta")
     for key in ("pose_net", "depth_net", "image_size"):
         if key not in meta:
             raise ValueError(f"checkpoint meta lacks {key!r}; build it with build_checkpoint_meta")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     state = {**_prefixed_state("depth_net.", depth_net), **_prefixed_state("pose_net.", pose_net)}
-    torch.save({"state_dict": state, META_KEY: meta}, path)
-    return path
-
-
-def _read(path: Path, map_location: str | torch.device) -> Any:
-    try:
-        return torch.load(path, map_location=map_location, weights_only=True)
-    except pickle.UnpicklingError:
-        # Lightning checkpoints may carry OmegaConf hyper-parameters, which the safe loader refuses.
-        return torch.load(path, map_location=map_location, weights_only=False)
+    return atomic_save(path, lambda tmp: torch.save({"state_dict": state, META_KEY: meta}, tmp))
 
 
 def load_state_strict(net: nn.Module, state: Mapping[str, torch.Tensor], where: str) -> None:
@@ -148,16 +247,7 @@ def load_model_checkpoint(
 ) -> tuple[DepthNet, PoseNet, dict[str, Any]]:
     """Rebuild ``(depth_net, pose_net, meta)`` from a fusionvo or Lightning checkpoint; nets in eval mode."""
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint not found: {path}")
-    checkpoint = _read(path, map_location)
-    if not isinstance(checkpoint, dict) or META_KEY not in checkpoint:
-        raise ValueError(
-            f"{path}: not a fusionvo checkpoint (expected a dict with a {META_KEY!r} entry holding the "
-            "net kwargs; write it with fusionvo.checkpoint.save_model_checkpoint or the training system)"
-        )
-    if "state_dict" not in checkpoint:
-        raise ValueError(f"{path}: checkpoint has no 'state_dict' entry")
+    checkpoint = read_checkpoint(path, map_location=map_location)
     meta = checkpoint[META_KEY]
     for key in ("pose_net", "depth_net"):
         if not isinstance(meta.get(key), dict):
@@ -181,11 +271,7 @@ def _evaluated_weights(path: str | Path, key: str) -> tuple[dict[str, Any], dict
     average of a full training checkpoint when it has one, else its ``state_dict``; ``where`` is the
     ``key=path`` every error about it names."""
     where = f"{key}={str(path)!r}"
-    if not Path(path).is_file():
-        raise FileNotFoundError(f"{where}: no such checkpoint file")
-    checkpoint = _read(Path(path), "cpu")
-    if not isinstance(checkpoint, dict) or not isinstance(checkpoint.get("state_dict"), Mapping):
-        raise ValueError(f"{where}: not a checkpoint with a 'state_dict' entry")
+    checkpoint = read_checkpoint(path, expect="state_dict", label=where)
     return checkpoint, {**checkpoint["state_dict"], **(checkpoint.get(EMA_KEY) or {}).get("average", {})}, where
 
 

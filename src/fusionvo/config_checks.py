@@ -1,8 +1,9 @@
 """Checks of a training configuration before anything is built: each names the key and what is expected.
 
 :func:`check_overrides` runs on the command line before Hydra composes (Hydra's own message for an unknown
-option is several lines); :func:`validate_config` on the composed config, before the first net is built.
-Both raise :class:`ConfigError`, which ``fusionvo.train`` reports as one line with exit code 2.
+option is several lines); :func:`validate_config` on the composed config, before the first net is built:
+mandatory keys, the rules of :mod:`fusionvo.schema` (types and ranges), and the rules that span keys.
+Both raise :class:`ConfigError`, which the entry points report as one line with exit code 2.
 """
 
 from __future__ import annotations
@@ -14,15 +15,21 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import InterpolationResolutionError
 
+from fusionvo.schema import (
+    RULES,
+    ConfigError,
+    expect_choice,
+    expect_depth_range,
+    expect_depth_source,
+    expect_loss_scales,
+    expect_lr_scales,
+)
 from fusionvo.utils.cli import CONF_DIR, is_multirun
+
+__all__ = ["ConfigError", "check_overrides", "validate_config", "check_mandatory", "apply_rules"]
 
 # options of a config group that Hydra plugins provide (no file in conf/)
 PLUGIN_OPTIONS = {"hydra/launcher": {"basic", "submitit_local", "submitit_slurm"}}
-METRICS = ("t_rel", "r_rel", "ate_rmse", "rpe_trans", "rpe_rot")
-
-
-class ConfigError(ValueError):
-    """A configuration value fusionvo.train cannot run with (reported as one line, exit code 2)."""
 
 
 def option_groups(conf_dir: Path = CONF_DIR) -> dict[str, set[str]]:
@@ -59,24 +66,41 @@ def check_overrides(overrides: Sequence[str]) -> None:
                                   f"{', '.join(sorted(groups[key]))} (conf/{key}/)")
 
 
-def _is_image_side(value: Any) -> bool:
-    # a multiple of 32 (five halvings in the ResNet trunk) and at least 64: the depth decoder reflect-pads
-    # its 1/32 features, which needs 2 pixels there
-    return isinstance(value, int) and not isinstance(value, bool) and value >= 64 and value % 32 == 0
-
-
 def _check_file(key: str, value: Any) -> None:
     if value is not None and not Path(str(value)).is_file():
         raise ConfigError(f"{key}={value!r}: no such checkpoint file")
 
 
 def _check_resolves(cfg: DictConfig, section: str) -> None:
-    """One line naming the key whose ``${...}`` cannot be resolved (e.g. an override of ``step_budget.selected``
-    that lacks one of the keys the config reads), instead of a traceback at the first use."""
+    """One line naming the key whose ``${...}`` cannot be resolved, instead of a traceback at its first use."""
     try:
-        OmegaConf.to_container(cfg[section], resolve=True)
+        OmegaConf.to_container(cfg[section], resolve=True, throw_on_missing=False)
     except InterpolationResolutionError as err:
         raise ConfigError(f"{err.full_key}: {str(err.msg).splitlines()[0]}") from None
+
+
+def check_mandatory(cfg: DictConfig, sections: Sequence[str] = ("data", "fusion", "model", "trainer")) -> None:
+    """A ``???`` value left unset: one line naming the key (``data.root`` gets a hint of its own)."""
+    for section in sections:
+        node = cfg.get(section)
+        if not isinstance(node, DictConfig):
+            continue
+        for key in sorted(OmegaConf.missing_keys(node)):  # full dotted keys
+            full = key if key.startswith(f"{section}.") else f"{section}.{key}"
+            if full == "data.root":
+                _check_data_root(cfg.data)
+            raise ConfigError(f"{full} is not set: give it on the command line ({full}=...)")
+
+
+_ABSENT = object()
+
+
+def apply_rules(cfg: DictConfig, rules: dict[str, Any] = RULES) -> None:
+    """Apply each :data:`fusionvo.schema.RULES` entry to its key, where the config has it."""
+    for key, rule in rules.items():
+        value = OmegaConf.select(cfg, key, default=_ABSENT, throw_on_missing=False)
+        if value is not _ABSENT:
+            rule(value)
 
 
 def validate_config(cfg: DictConfig) -> None:
@@ -85,23 +109,27 @@ def validate_config(cfg: DictConfig) -> None:
     Raises:
         ConfigError: one line naming the key, the value and what is expected.
     """
+    from fusionvo.metrics import ALIGNMENTS, ODOMETRY_KEYS
     from fusionvo.models import POSE_NETS
 
     for key in ("data", "fusion", "model", "trainer"):
         if key not in cfg or cfg[key] is None:
             raise ConfigError(f"config has no '{key}' section (is conf/train.yaml's defaults list intact?)")
+    for key in ("data", "fusion", "model", "trainer"):
         _check_resolves(cfg, key)
+    check_mandatory(cfg)
     if cfg.fusion.get("name") not in POSE_NETS:
         raise ConfigError(f"fusion.name={cfg.fusion.get('name')!r}: expected one of {', '.join(sorted(POSE_NETS))}")
-    for key in ("height", "width"):
-        if not _is_image_side(cfg.data.get(key)):
-            raise ConfigError(f"data.{key}={cfg.data.get(key)!r}: expected a multiple of 32, at least 64 "
-                              f"(the networks need it)")
+    apply_rules(cfg)
     _check_data_root(cfg.data)
-    _check_loss_scales(cfg)
-    interval = cfg.model.get("scheduler_interval", "epoch")
-    if interval not in ("epoch", "step"):
-        raise ConfigError(f"model.scheduler_interval={interval!r}: expected 'epoch' or 'step'")
+    loss = cfg.model.get("loss") or {}
+    expect_loss_scales(loss.get("num_scales", 4), cfg.data.get("num_scales"))
+    expect_depth_range(cfg.model.get("min_depth"), cfg.model.get("max_depth"))
+    expect_lr_scales(cfg.model.get("pose_lr_scale", 1.0), cfg.model.get("exchange_lr_scale"))
+    expect_choice("model.alignment", cfg.model.get("alignment", "7dof"), ALIGNMENTS)
+    expect_choice("model.select_on", cfg.model.get("select_on", "t_rel"), ODOMETRY_KEYS)
+    expect_choice("optimized_metric", cfg.get("optimized_metric"), ODOMETRY_KEYS)
+    expect_depth_source(cfg.fusion.get("depth_source", "predicted"), bool(cfg.data.get("train_depth", False)))
     for split in ("val", "test"):
         limit = cfg.trainer.get(f"limit_{split}_batches")
         whole = limit is None or (isinstance(limit, float) and limit == 1.0)
@@ -109,36 +137,12 @@ def validate_config(cfg: DictConfig) -> None:
         if not (whole or off):
             raise ConfigError(f"trainer.limit_{split}_batches={limit!r}: odometry needs every pair of a sequence; "
                               f"leave it unset (or 0 to switch validation off)")
-    depth_source = cfg.fusion.get("depth_source", "predicted")
-    if depth_source not in ("predicted", "ground_truth"):
-        raise ConfigError(f"fusion.depth_source={depth_source!r}: expected 'predicted' or 'ground_truth'")
-    if depth_source == "ground_truth" and not cfg.data.get("train_depth", False):
-        raise ConfigError("fusion.depth_source=ground_truth feeds the pose net the true depth: set "
-                          "data.train_depth=true too (the data needs depth/ maps)")
     _check_file("model.depth_init", cfg.model.get("depth_init"))
     _check_file("model.pose_init", cfg.model.get("pose_init"))
     _check_file("ckpt_path", cfg.get("ckpt_path"))
     if not cfg.get("train", True) and cfg.get("ckpt_path") is None:
         raise ConfigError("train=false needs ckpt_path=<checkpoint to test>")
-    if not isinstance(cfg.get("seed"), int):
-        raise ConfigError(f"seed={cfg.get('seed')!r}: expected an integer")
     check_distributed_sweep(cfg)
-    if cfg.get("optimized_metric") not in METRICS:
-        raise ConfigError(f"optimized_metric={cfg.get('optimized_metric')!r}: expected one of {', '.join(METRICS)}")
-
-
-def _check_loss_scales(cfg: DictConfig) -> None:
-    from fusionvo.models.depth import NUM_SCALES
-
-    loss = cfg.model.get("loss") or {}
-    scales = loss.get("num_scales", NUM_SCALES)
-    if isinstance(scales, bool) or not isinstance(scales, int) or not 1 <= scales <= NUM_SCALES:
-        raise ConfigError(f"model.loss.num_scales={scales!r}: expected an integer in 1..{NUM_SCALES} "
-                          f"(the depth net predicts {NUM_SCALES} scales)")
-    pyramid = cfg.data.get("num_scales", NUM_SCALES)
-    if isinstance(pyramid, int) and pyramid < scales:
-        raise ConfigError(f"data.num_scales={pyramid!r}: the loss reads {scales} scales "
-                          f"(model.loss.num_scales), so the image pyramid needs at least {scales}")
 
 
 def _check_data_root(data: DictConfig) -> None:

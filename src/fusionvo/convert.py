@@ -27,7 +27,7 @@ import torch
 from omegaconf import OmegaConf
 from rich.console import Console
 
-from fusionvo.checkpoint import build_checkpoint_meta, load_state_strict, save_model_checkpoint
+from fusionvo.checkpoint import build_checkpoint_meta, load_state_strict, read_checkpoint, save_model_checkpoint
 from fusionvo.models import DepthNet, PoseNet, build_pose_net
 
 #: Release variant → (our pose net, output scale of the released code).
@@ -193,10 +193,7 @@ def _load_release_file(directory: Path, name: str) -> dict[str, Any]:
         raise FileNotFoundError(
             f"MLF-VO release file not found: {path} (expected {', '.join(RELEASE_FILES)})"
         )
-    state = torch.load(path, map_location="cpu", weights_only=True)
-    if not isinstance(state, Mapping):
-        raise ValueError(f"{path}: expected a state dict, got {type(state).__name__}")
-    return dict(state)
+    return dict(read_checkpoint(path, expect="mapping"))
 
 
 # Non-tensor entries Monodepth2's trainer saves in encoder.pth (trainer.save_model: height, width, use_stereo).
@@ -275,11 +272,12 @@ def convert_mlfvo(
 
 
 def main(argv: Sequence[str] | None = None) -> Path:
-    """CLI: ``from=mlfvo src=DIR out=FILE variant=V [output_scale=S]``; bad input: one ``error:`` line, exit 2."""
-    from fusionvo.utils.cli import one_line_errors
+    """CLI: ``from=mlfvo src=DIR out=FILE variant=V [output_scale=S] [debug=true]``, in this process (``argv``:
+    the arguments, None: ``sys.argv[1:]``); a failure ends in ``SystemExit`` with the code of
+    :mod:`fusionvo.utils.cli` (bad input: one ``error:`` line, exit code 2)."""
+    from fusionvo.utils.cli import run_main
 
-    with one_line_errors():
-        return convert(argv)
+    return run_main(convert, argv, prog="fusionvo.convert")
 
 
 def convert(argv: Sequence[str] | None = None) -> Path:
@@ -289,7 +287,8 @@ def convert(argv: Sequence[str] | None = None) -> Path:
         if "=" not in arg:
             raise ValueError(f"arguments are key=value overrides, got {arg!r}")
     cfg = OmegaConf.to_container(OmegaConf.from_dotlist(args))
-    allowed = {"from", "src", "out", "variant", "output_scale"}
+    cfg.pop("debug", None)  # the error policy's (fusionvo.utils.cli.run_main)
+    allowed = {"from", "src", "out", "variant", "output_scale", "debug"}
     for key in cfg:
         if key not in allowed:
             raise ValueError(f"unknown option {key!r}; valid: {', '.join(sorted(allowed))}")

@@ -14,7 +14,8 @@ exists (the synthetic set), the RPE per camera condition is reported too (``metr
 ``"conditions"``, a second table) and the rpe plots shade the hard sections
 (:mod:`fusionvo.metrics.conditions`).
 
-All logic is in importable functions (:func:`evaluate_predictions`); ``main`` only parses the config.
+All logic is in importable functions (:func:`evaluate_predictions`); ``main(argv)`` runs the command line
+in-process (bad input: one ``error:`` line, exit code 2; :mod:`fusionvo.utils.cli`).
 """
 
 from __future__ import annotations
@@ -25,7 +26,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import hydra
 import numpy as np
 from omegaconf import DictConfig, ListConfig, OmegaConf
 from rich.console import Console
@@ -35,7 +35,7 @@ from rich.table import Table
 from fusionvo.metrics.conditions import CONDITIONS, condition_breakdown, load_frame_conditions, load_sections
 from fusionvo.metrics.odometry import ALIGNMENTS, OdometryResult, average_summaries, kitti_odometry_metrics
 from fusionvo.trajectory import find_sequence_files, load_kitti_poses, sequence_name
-from fusionvo.utils.cli import CONF_DIR, one_line_errors
+from fusionvo.utils.cli import require, run_hydra_app, run_job
 from fusionvo.utils.run_files import json_safe
 
 __all__ = [
@@ -349,30 +349,37 @@ def write_plots(
 
 
 def _config_value(cfg: DictConfig, key: str):
-    if OmegaConf.is_missing(cfg, key):
-        raise ValueError(f"{key} is required, e.g. python -m fusionvo.evaluate pred_dir=DIR gt_dir=DIR")
-    value = cfg[key]
+    value = require(cfg, key, "python -m fusionvo.evaluate pred_dir=DIR gt_dir=DIR")
     return OmegaConf.to_container(value) if isinstance(value, ListConfig) else value
 
 
-@hydra.main(config_path=str(CONF_DIR), config_name="evaluate", version_base="1.3")
-def main(cfg: DictConfig) -> None:
-    """CLI entry point: evaluate, print the table, write metrics.json and plots; one-line errors (exit 2)."""
+def task(cfg: DictConfig) -> None:
+    """The Hydra task function: evaluate, print the table, write metrics.json and plots
+    (:func:`fusionvo.utils.cli.run_job`: one-line errors)."""
+    run_job(lambda: _run(cfg), debug=cfg.get("debug", False), prog="fusionvo.evaluate")
+
+
+def _run(cfg: DictConfig) -> None:
     console = Console()
-    with one_line_errors():
-        evaluation = evaluate_predictions(
-            pred_dir=_config_value(cfg, "pred_dir"),
-            gt_dir=_config_value(cfg, "gt_dir"),
-            seqs=_config_value(cfg, "seqs"),
-            alignment=cfg.alignment,
-            plots=cfg.plots,
-            out_dir=cfg.out_dir,
-            progress=console.is_terminal,
-        )
+    evaluation = evaluate_predictions(
+        pred_dir=_config_value(cfg, "pred_dir"),
+        gt_dir=_config_value(cfg, "gt_dir"),
+        seqs=_config_value(cfg, "seqs"),
+        alignment=cfg.alignment,
+        plots=cfg.plots,
+        out_dir=cfg.out_dir,
+        progress=console.is_terminal,
+    )
     console.print(results_table(evaluation.results, cfg.alignment))
     if evaluation.labels:
         console.print(conditions_table(evaluation.summary["conditions"]))
     console.print(f"wrote {evaluation.metrics_path} and {len(evaluation.plot_paths)} plots")
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m fusionvo.evaluate ARGS`` in this process (``argv``: ARGS, None: ``sys.argv[1:]``); a
+    failure ends in ``SystemExit`` with the code of :mod:`fusionvo.utils.cli`."""
+    run_hydra_app(task, "evaluate", argv, prog="fusionvo.evaluate")
 
 
 if __name__ == "__main__":

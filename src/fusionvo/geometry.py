@@ -241,8 +241,12 @@ def view_synthesis(
     return WarpResult(warped=sample_with_grid(source, grid), grid=grid, valid=valid, projected_depth=z)
 
 
+#: The depth net's range ``(min_depth, max_depth)`` in metres (Monodepth2's; the default of every config).
+DEPTH_RANGE: tuple[float, float] = (0.1, 100.0)
+
+
 def disp_to_depth(
-    disp: torch.Tensor, min_depth: float = 0.1, max_depth: float = 100.0
+    disp: torch.Tensor, min_depth: float = DEPTH_RANGE[0], max_depth: float = DEPTH_RANGE[1]
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Sigmoid disparity in ``[0, 1]`` → ``(scaled_disp, depth)``, depth in ``[min_depth, max_depth]``
     (Monodepth2's scaling: ``scaled_disp = 1/max + (1/min − 1/max)·disp``, ``depth = 1/scaled_disp``).
@@ -257,7 +261,9 @@ def disp_to_depth(
     return scaled_disp, 1.0 / scaled_disp
 
 
-def depth_to_disp(depth: torch.Tensor, min_depth: float = 0.1, max_depth: float = 100.0) -> torch.Tensor:
+def depth_to_disp(
+    depth: torch.Tensor, min_depth: float = DEPTH_RANGE[0], max_depth: float = DEPTH_RANGE[1]
+) -> torch.Tensor:
     """Metric depth → the depth net's sigmoid disparity in ``[0, 1]`` (the inverse of :func:`disp_to_depth`).
 
     Depth is clamped to ``[min_depth, max_depth]``; invalid pixels (``depth <= 0``, e.g. sky) become 0,

@@ -23,7 +23,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from fusionvo.geometry import disp_to_depth, view_synthesis
+from fusionvo.geometry import DEPTH_RANGE, disp_to_depth, view_synthesis
 
 # SSIM stabilisers for images in [0, 1] (Wang et al. 2004, K1 = 0.01, K2 = 0.03).
 _SSIM_C1 = 0.01**2
@@ -254,8 +254,8 @@ class SelfSupervisedLoss(nn.Module):
         alpha: float = 0.1,
         num_scales: int = 4,
         automask: bool = True,
-        min_depth: float = 0.1,
-        max_depth: float = 100.0,
+        min_depth: float = DEPTH_RANGE[0],
+        max_depth: float = DEPTH_RANGE[1],
     ) -> None:
         super().__init__()
         if not 0.0 <= ssim_weight <= 1.0:

@@ -8,12 +8,18 @@ source = t+1 the pose net gives ``T_t→t+1``; the relative motion is ``M_t = T_
 camera-to-world trajectory ``P_{t+1} = P_t · M_t`` (docs/architecture.md). The nets run through
 :func:`fusionvo.inference.infer_clip`, the pipeline of the training system's test stage: the same
 checkpoint, precision and batching give the test stage's trajectory.
+
+Per sequence ``out_dir`` gets ``NN.txt`` (KITTI format), ``NN_tum.txt`` (TUM format, the timestamps of
+``sequences/NN/times.txt``, else frame index / 10 Hz), ``NN_topdown.png`` (the path seen from above,
+against the aligned ground truth where there is one) and, with ``save_depth``, ``depth/NN/*.png``.
+A video or image folder (``data.source``, :mod:`fusionvo.data.folder`) is prepared into its cache at
+the checkpoint's image size and runs as sequence ``00``.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,10 +29,12 @@ import numpy as np
 import torch
 from torch import nn
 
+from fusionvo.geometry import DEPTH_RANGE
 from fusionvo.inference import infer_clip
-from fusionvo.trajectory import chain_relative_poses, save_kitti_poses, sequence_name
+from fusionvo.trajectory import chain_relative_poses, save_kitti_poses, save_tum_poses, sequence_name
 
 PRECISIONS = ("fp32", "bf16")
+KITTI_RATE = 10.0  # frames per second behind the TUM timestamps of a sequence without times.txt
 DEPTH_PNG_SCALE = 256.0  # KITTI depth PNG convention: uint16 = metres × 256
 # The largest depth a uint16 PNG holds at that scale.
 _DEPTH_PNG_MAX = 65535.0 / DEPTH_PNG_SCALE
@@ -176,6 +184,59 @@ def default_out_dir(ckpt: str | Path) -> Path:
     return ckpt.parent / f"{ckpt.stem}_odometry"
 
 
+def frame_times(folder: str | Path, num_frames: int) -> np.ndarray:
+    """Seconds ``(N,)`` of a sequence's frames: its ``times.txt`` (KITTI layout), else ``index / 10 Hz``."""
+    from fusionvo.data.folder import read_times
+
+    times = read_times(Path(folder) / "times.txt", num_frames)
+    return np.arange(num_frames) / KITTI_RATE if times is None else times
+
+
+def plot_top_down(
+    path: str | Path, poses: np.ndarray, gt: np.ndarray | None = None, alignment: str = "7dof",
+    label: str = "predicted", title: str = "",
+) -> Path:
+    """The trajectory ``(N, 4, 4)`` seen from above (x right, z forward) as a PNG.
+
+    With ground truth ``gt`` ``(N, 4, 4)`` the prediction is aligned to it as the metrics align
+    (``alignment``) and drawn against it (:func:`fusionvo.plots.plot_trajectories`); without, alone,
+    in its own (monocular: arbitrary) scale.
+    """
+    from fusionvo import plots
+    from fusionvo.trajectory import rebase
+
+    if gt is not None:
+        from fusionvo.metrics.odometry import align_trajectory
+
+        origin = rebase(gt)
+        aligned, _ = align_trajectory(rebase(poses), origin, alignment)
+        return plots.plot_trajectories(origin, {label: aligned}, path, title)
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6, 6))
+    ax = fig.add_subplot()
+    ax.plot(poses[:, 0, 3], poses[:, 2, 3], linewidth=1.2, label=label)
+    ax.plot(poses[0, 0, 3], poses[0, 2, 3], "ko", markersize=5, label="Start")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (arbitrary scale)")
+    ax.set_ylabel("z (arbitrary scale)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    return plots._save(fig, path)
+
+
+def folder_source(settings: Mapping[str, Any]) -> Any:
+    """The checked :class:`fusionvo.data.folder.FolderSource` of ``data.*`` settings (``source``,
+    ``intrinsics``, ``fps``, ``source_fps``, ``poses``, ``crop``; conf/odometry.yaml)."""
+    from fusionvo.data.folder import FolderSource
+
+    return FolderSource.from_config(
+        settings.get("source"), settings.get("intrinsics"), settings.get("fps"), settings.get("source_fps"),
+        settings.get("poses"), bool(settings.get("crop") or False),
+    )
+
+
 def run_sequence(
     depth_net: nn.Module,
     pose_net: nn.Module,
@@ -188,7 +249,8 @@ def run_sequence(
     progress: Any = None,
     threads: int = 2,
 ) -> tuple[SequenceOdometry, np.ndarray | None]:
-    """Run the nets over sequence ``seq`` of the KITTI-layout ``root``; write ``out_dir/NN.txt``.
+    """Run the nets over sequence ``seq`` of the KITTI-layout ``root``; write ``out_dir/NN.txt`` (KITTI
+    format) and ``out_dir/NN_tum.txt`` (TUM format, timestamps of :func:`frame_times`).
 
     Args:
         meta: the checkpoint meta (``image_size``, ``min_depth``, ``max_depth``).
@@ -219,13 +281,14 @@ def run_sequence(
         frame_loader(reader),
         len(reader),
         batch_size=batch_size,
-        depth_range=(float(meta.get("min_depth", 0.1)), float(meta.get("max_depth", 100.0))),
+        depth_range=(float(meta.get("min_depth", DEPTH_RANGE[0])), float(meta.get("max_depth", DEPTH_RANGE[1]))),
         on_depth=on_depth,
         on_pairs=None if task is None else (lambda n: progress.advance(task, n)),
         threads=threads,
     )
     poses = chain_relative_poses(relative)
     save_kitti_poses(out / f"{name}.txt", poses)
+    save_tum_poses(out / f"{name}_tum.txt", poses, frame_times(sequence.folder, len(poses)))
     result = SequenceOdometry(name, poses, relative, model_seconds, time.perf_counter() - tic)
     return result, sequence.poses
 
@@ -256,6 +319,7 @@ def run_odometry(
     threads: int = 2,
     progress: bool = True,
     compile: bool = False,
+    folder: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Load a checkpoint, run it over ``seqs`` of ``root``, write trajectories (and metrics.json).
 
@@ -264,6 +328,10 @@ def run_odometry(
     calls of each batch shape compile (20-30 s per net and shape on 2 cores); then a pair takes 7 %
     (fp32) to 17 % (bf16) less time at 192x640 (experiments/results/pose_inference_cpu.md). Results
     equal the plain nets' up to float rounding.
+
+    ``folder``: the ``data.*`` keys of a video or image folder (``source``, ``intrinsics``, ``fps``,
+    ``source_fps``, ``poses``, ``crop``, ``cache_dir``; :mod:`fusionvo.data.folder`): it is prepared
+    at the checkpoint's image size and run as sequence ``00`` of its cache, in place of ``root`` and ``seqs``.
 
     Returns:
         ``{"out_dir", "results": [SequenceOdometry], "metrics": {seq: {...}, "average": {...}} | {},
@@ -290,6 +358,11 @@ def run_odometry(
     ckpt = Path(ckpt)
     if not ckpt.is_file():
         raise FileNotFoundError(f"ckpt={ckpt}: checkpoint file not found")
+    from fusionvo.data.kitti import check_root, load_sequence
+
+    source = None if folder is None else folder_source(folder)  # checked before the checkpoint load too
+    for name in names if source is None else ():  # the layout, calibration, headers and poses, likewise
+        load_sequence(check_root(Path(root)), name)
     depth_net, pose_net, meta = load_model_checkpoint(ckpt)
     if "image_size" not in meta:
         raise ValueError(f"{ckpt}: checkpoint meta has no 'image_size' [H, W]")
@@ -298,6 +371,11 @@ def run_odometry(
             f"{ckpt}: its pose net was trained on depth_source={meta['depth_source']} (the oracle bound); "
             f"fusionvo.odometry feeds it the depth net's prediction, which it was not trained for"
         )
+    if source is not None:  # the video or images at the nets' input size: sequence 00 of the cache
+        from fusionvo.data.folder import SEQUENCE, prepare_folder
+
+        cache_dir = folder.get("cache_dir") or "data/folder_cache"
+        root, names = prepare_folder(source, tuple(meta["image_size"]), cache_dir, progress=progress), [SEQUENCE]
     set_precision(depth_net, precision)
     set_precision(pose_net, precision)
     if compile:
@@ -318,6 +396,8 @@ def run_odometry(
                 depth_net, pose_net, meta, root, name, out, batch_size, save_depth, bar, threads
             )
             results.append(result)
+            plot_top_down(out / f"{name}_topdown.png", result.poses, gt_poses, alignment,
+                          label=str(meta["pose_net"].get("name", "predicted")), title=f"sequence {name}")
             if gt_poses is not None:
                 gt[name] = gt_poses
     metrics = evaluate(results, gt, alignment)
@@ -374,40 +454,45 @@ def print_summary(summary: dict[str, Any]) -> None:
     console.print(f"wrote {summary['metrics_path']}")
 
 
-def _hydra_main(cfg: Any) -> None:
+def task(cfg: Any) -> None:
+    """The Hydra task function: check, run, print the summary (:func:`fusionvo.utils.cli.run_job`)."""
+    from fusionvo.utils.cli import run_job
+
+    run_job(lambda: _run(cfg), debug=cfg.get("debug", False), prog="fusionvo.odometry")
+
+
+def _run(cfg: Any) -> None:
     from omegaconf import OmegaConf
 
     from fusionvo.models import tune_cpu_allocator
-    from fusionvo.utils.cli import fail, one_line_errors
+    from fusionvo.utils.cli import require
 
-    for key, example in (("ckpt", "ckpt=<run_dir>/checkpoints/best.ckpt"), ("data.root", "data.root=/data/kitti")):
-        if OmegaConf.is_missing(cfg, key):
-            fail(f"{key} is required: python -m fusionvo.odometry {example} ...")
+    ckpt = require(cfg, "ckpt", "python -m fusionvo.odometry ckpt=<run_dir>/checkpoints/best.ckpt data.root=ROOT")
+    root = require(cfg, "data.root", f"python -m fusionvo.odometry ckpt={ckpt} data.root=<KITTI-layout root>")
     tune_cpu_allocator()
     if cfg.num_threads is not None:
         torch.set_num_threads(int(cfg.num_threads))
-    with one_line_errors():
-        summary = run_odometry(
-            ckpt=cfg.ckpt,
-            root=cfg.data.root,
-            seqs=list(cfg.seqs) if OmegaConf.is_list(cfg.seqs) else cfg.seqs,
-            out_dir=cfg.out_dir,
-            batch_size=int(cfg.batch_size),
-            precision=str(cfg.precision),
-            save_depth=bool(cfg.save_depth),
-            alignment=str(cfg.alignment),
-            progress=bool(cfg.progress),
-            compile=bool(cfg.compile),
-        )
+    summary = run_odometry(
+        ckpt=ckpt,
+        root=root,
+        seqs=list(cfg.seqs) if OmegaConf.is_list(cfg.seqs) else cfg.seqs,
+        out_dir=cfg.out_dir,
+        batch_size=int(cfg.batch_size),
+        precision=str(cfg.precision),
+        save_depth=bool(cfg.save_depth),
+        alignment=str(cfg.alignment),
+        progress=bool(cfg.progress),
+        compile=bool(cfg.compile),
+    )
     print_summary(summary)
 
 
-def main() -> None:
-    import hydra
+def main(argv: list[str] | None = None) -> None:
+    """``python -m fusionvo.odometry ARGS`` in this process (``argv``: ARGS, None: ``sys.argv[1:]``); a
+    failure ends in ``SystemExit`` with the code of :mod:`fusionvo.utils.cli`."""
+    from fusionvo.utils.cli import run_hydra_app
 
-    from fusionvo.utils.cli import CONF_DIR
-
-    hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="odometry")(_hydra_main)()
+    run_hydra_app(task, "odometry", argv, prog="fusionvo.odometry")
 
 
 if __name__ == "__main__":

@@ -9,13 +9,7 @@ from typing import Any
 import torch
 from torch import nn
 
-
-def check_lr_scales(pose_lr_scale: float, exchange_lr_scale: float | None) -> None:
-    """Raise a one-line ``ValueError`` for a scale that is not positive."""
-    if not pose_lr_scale > 0:
-        raise ValueError(f"model.pose_lr_scale must be > 0, got {pose_lr_scale!r}")
-    if exchange_lr_scale is not None and not exchange_lr_scale > 0:
-        raise ValueError(f"model.exchange_lr_scale must be > 0 or null, got {exchange_lr_scale!r}")
+from fusionvo.schema import expect_lr_scales
 
 
 def grouped_optimizer(
@@ -35,7 +29,7 @@ def grouped_optimizer(
         module: holds ``pose_net`` and everything else that trains (the LightningModule).
         pose_net: a ``fusionvo.models`` pose net (``exchange_bn_weights()``: the mlf net's γ, else ``[]``).
     """
-    check_lr_scales(pose_lr_scale, exchange_lr_scale)
+    expect_lr_scales(pose_lr_scale, exchange_lr_scale)
     gammas = pose_net.exchange_bn_weights() if exchange_lr_scale is not None else []
     if pose_lr_scale == 1.0 and not gammas:
         return factory(module.parameters())

@@ -64,9 +64,12 @@ class RunRecord:
         """The record of a job of ``cfg``: what it is (fusion, variant, seed, study, config hash, provenance)."""
         from fusionvo.utils.provenance import config_hash, provenance
 
+        made = provenance()
+        if cfg.get("trainer") is not None:  # the precision beside the CPU: what decides the step's numbers
+            made["hardware"]["precision"] = str(cfg.trainer.get("precision"))
         return cls(fusion=cfg.fusion.get("name") if cfg.get("fusion") else None, variant=cfg.get("variant_name"),
                    seed=cfg.get("seed"), experiment=cfg.get("experiment_name"), config_hash=config_hash(cfg),
-                   provenance=provenance(), **values)
+                   provenance=made, **values)
 
     @classmethod
     def failed(cls, cfg: DictConfig, err: BaseException) -> RunRecord:
@@ -162,36 +165,51 @@ def completed_record(cfg: DictConfig) -> RunRecord | None:
 
 
 def interrupted_checkpoint(cfg: DictConfig) -> Path | None:
-    """``resume_interrupted``: the run dir's ``checkpoints/last.ckpt`` when a fit of this very config was
-    killed in flight there, else None.
+    """``resume_interrupted``: the resume point a fit of this very config killed in flight left in the run
+    dir, ``checkpoints/last.ckpt``, else None.
 
     This very config: the run dir's ``config.yaml`` (written when that fit started) has ``cfg``'s config
     hash. Called after :func:`completed_record`, so a finished job never gets here; an explicit
-    ``ckpt_path`` or ``train=false`` wins.
+    ``ckpt_path`` or ``train=false`` wins. A ``last.ckpt`` that cannot be read (cut short, not a
+    checkpoint) is skipped with one warning line for the ``last.prev.ckpt`` it replaced; when neither
+    can be read, one warning line says so and the fit starts afresh (None).
     """
     from omegaconf import OmegaConf
 
+    from fusionvo.checkpoint import CheckpointError, kept_previous, read_checkpoint
     from fusionvo.utils.provenance import config_hash
 
     run_dir = Path(cfg.paths.output_dir)
     last = run_dir / "checkpoints" / "last.ckpt"
+    candidates = [path for path in (last, kept_previous(last)) if path.is_file()]
     started = run_dir / "config.yaml"
     if not cfg.get("resume_interrupted", False) or cfg.get("ckpt_path") or not cfg.get("train", True):
         return None
-    if not (last.is_file() and started.is_file()):
+    if not (candidates and started.is_file()):
         return None
     if config_hash(OmegaConf.load(started)) != config_hash(cfg):
         return None
-    return last
+    problems = []
+    for path in candidates:
+        try:
+            read_checkpoint(path, expect="state_dict", resume=True, mmap=True)
+        except CheckpointError as err:
+            problems.append(str(err))
+            continue
+        if problems:
+            log.warning("resume_interrupted: skipping %s; going on from %s instead", "; ".join(problems), path)
+        return path
+    log.warning("resume_interrupted: no readable checkpoint to go on from (%s): starting afresh", "; ".join(problems))
+    return None
 
 
 def prepare_resume(run_dir: str | Path, ckpt: Path, keep_curve: bool = True) -> int:
     """Before a fit resumes from ``ckpt`` in ``run_dir``: its step; with ``keep_curve`` (rank zero) each
     ``metrics.csv`` under ``run_dir`` (the CSV logger deletes its file when it starts) moves to
     ``metrics.before_step_<step>.csv`` with the rows before that step (the resumed fit logs the later ones)."""
-    import torch
+    from fusionvo.checkpoint import read_checkpoint
 
-    step = int(torch.load(ckpt, map_location="cpu", weights_only=False)["global_step"])
+    step = int(read_checkpoint(ckpt, expect="state_dict", resume=True, mmap=True)["global_step"])
     kept = _keep_curve_before(Path(run_dir), step) if keep_curve else []
     log.info("resume_interrupted: going on from %s (step %d); the curve before it: %s", ckpt, step,
              ", ".join(str(p.relative_to(run_dir)) for p in kept) or "none")
@@ -201,6 +219,8 @@ def prepare_resume(run_dir: str | Path, ckpt: Path, keep_curve: bool = True) -> 
 def _keep_curve_before(run_dir: Path, step: int) -> list[Path]:
     import csv
 
+    from fusionvo.utils.atomic import atomic_open
+
     kept = []
     for path in sorted(Path(run_dir).rglob("metrics.csv")):
         with path.open(newline="") as f:
@@ -208,7 +228,7 @@ def _keep_curve_before(run_dir: Path, step: int) -> list[Path]:
             fieldnames, rows = reader.fieldnames or [], list(reader)
         earlier = [r for r in rows if r.get("step") not in (None, "") and int(float(r["step"])) < step]
         target = path.with_name(f"metrics.before_step_{step}.csv")
-        with target.open("w", newline="") as f:
+        with atomic_open(target, "w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=fieldnames)
             writer.writeheader()
             writer.writerows(earlier)

@@ -21,19 +21,26 @@ import torch
 from torch import nn
 
 from fusionvo.checkpoint import EMA_KEY, load_depth_init, load_pose_init, nets_meta
-from fusionvo.evaluation_steps import ODOMETRY_KEYS, EvaluationSteps
-from fusionvo.geometry import pose_vec_to_mat
+from fusionvo.evaluation_steps import SELECT_KEYS, EvaluationSteps
+from fusionvo.geometry import DEPTH_RANGE, pose_vec_to_mat
 from fusionvo.inference import infer_pairs, oracle_disparity, true_depth
 from fusionvo.losses import LossOutput, SelfSupervisedLoss
-from fusionvo.metrics import DepthMetric, OdometryMetric, disparity_health
-from fusionvo.optim import check_lr_scales, grouped_optimizer
+from fusionvo.metrics import ALIGNMENTS, DepthMetric, OdometryMetric, disparity_health
+from fusionvo.optim import grouped_optimizer
+from fusionvo.schema import (
+    expect_choice,
+    expect_depth_range,
+    expect_depth_source,
+    expect_int,
+    expect_lr_scales,
+    expect_number,
+)
 
 log = logging.getLogger(__name__)
 
 OptimizerFactory = Callable[[Iterable[nn.Parameter] | list[dict[str, Any]]], torch.optim.Optimizer]
 SchedulerFactory = Callable[[torch.optim.Optimizer], Any]
 
-DEPTH_SOURCES = ("predicted", "ground_truth")
 COMPILE_TARGETS = ("depth_net", "pose_net", "loss")
 
 
@@ -60,7 +67,8 @@ class FusionVOSystem(EvaluationSteps, pl.LightningModule):
             the untrained pose net's first poses otherwise undo it (val abs_rel 0.158 -> 0.57 in 139 steps).
         ema_decay: validate, select and test an EMA of the weights with this decay
             (:class:`fusionvo.callbacks.WeightAveraging`); None: the weights as trained.
-        select_on: the validation average (one of ``ODOMETRY_KEYS``, lower is better) behind ``best_val``.
+        select_on: the validation average (one of ``SELECT_KEYS``: an odometry key or ``photometric``, lower is
+            better) behind ``best_val``.
         compile: ``torch.compile`` the training step's calls of these (``depth_net``, ``pose_net``,
             ``loss``; True: all). Validation and test run the plain modules; checkpoints are unchanged.
         channels_last: conv weights (hence activations) channels-last: the same numbers, a faster step.
@@ -76,18 +84,18 @@ class FusionVOSystem(EvaluationSteps, pl.LightningModule):
         pose_lr_scale: float = 1.0, exchange_lr_scale: float | None = None, depth_source: str = "predicted",
         depth_init: str | Path | None = None, pose_init: str | Path | None = None, depth_frozen_steps: int = 0, compile: bool | Sequence[str] = False,
         channels_last: bool = True, ema_decay: float | None = None, select_on: str = "t_rel", fusion: str = "mlf",
-        checkpoint_meta: dict[str, Any] | None = None, min_depth: float = 0.1, max_depth: float = 100.0,
+        checkpoint_meta: dict[str, Any] | None = None, min_depth: float = DEPTH_RANGE[0], max_depth: float = DEPTH_RANGE[1],
         alignment: str = "7dof", force_nan_steps: Sequence[int] = (),
     ) -> None:
         super().__init__()
-        _check_choice("model.scheduler_interval", scheduler_interval, ("epoch", "step"))
-        _check_choice("model.select_on", select_on, ODOMETRY_KEYS)
-        _check_choice("fusion.depth_source", depth_source, DEPTH_SOURCES)
-        if ema_decay is not None and not 0.0 < ema_decay < 1.0:
-            raise ValueError(f"model.ema_decay must be in (0, 1) or null, got {ema_decay!r}")
-        if not isinstance(depth_frozen_steps, int) or depth_frozen_steps < 0:
-            raise ValueError(f"model.depth_frozen_steps must be an integer >= 0, got {depth_frozen_steps!r}")
-        check_lr_scales(pose_lr_scale, exchange_lr_scale)
+        expect_choice("model.scheduler_interval", scheduler_interval, ("epoch", "step"))
+        expect_choice("model.select_on", select_on, SELECT_KEYS)
+        expect_choice("model.alignment", alignment, ALIGNMENTS)
+        expect_depth_source(depth_source)
+        expect_number("model.ema_decay", ema_decay, low=0, high=1, low_open=True, high_open=True, optional=True)
+        expect_int("model.depth_frozen_steps", depth_frozen_steps, minimum=0)
+        expect_lr_scales(pose_lr_scale, exchange_lr_scale)
+        expect_depth_range(min_depth, max_depth)
         compile_targets = _compile_targets(compile)
         if depth_init is not None:
             load_depth_init(depth_net, depth_init, (min_depth, max_depth))
@@ -105,6 +113,7 @@ class FusionVOSystem(EvaluationSteps, pl.LightningModule):
         self.val_odometry: OdometryMetric | None = None
         self.test_odometry: OdometryMetric | None = None
         self.val_depth: DepthMetric | None = None
+        self.val_photometric: Any = None  # torchmetrics MeanMetric of the val pairs' photometric error
         self.test_depth: DepthMetric | None = None
         self.best_val: dict[str, Any] | None = None
         self.last_step_skipped: bool | None = None  # read by NonFiniteLossGuard and WeightAveraging
@@ -252,11 +261,6 @@ class FusionVOSystem(EvaluationSteps, pl.LightningModule):
         fitting = self._trainer is not None and self.trainer.state.fn == TrainerFn.FITTING
         if EMA_KEY in checkpoint and not fitting:  # test / validate / predict: the weights that were evaluated
             checkpoint["state_dict"] = {**checkpoint["state_dict"], **checkpoint[EMA_KEY]["average"]}
-
-
-def _check_choice(key: str, value: Any, choices: Sequence[Any]) -> None:
-    if value not in choices:
-        raise ValueError(f"{key} must be one of {tuple(choices)}, got {value!r}")
 
 
 def _compile_targets(compile: bool | Sequence[str]) -> tuple[str, ...]:

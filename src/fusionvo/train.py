@@ -11,9 +11,12 @@ The run directory (docs/architecture.md, "Run directory"): ``.hydra/`` (Hydra's 
 ``config.yaml`` (the same, resolved), ``checkpoints/{best,last}.ckpt``, ``trajectories/NN.txt``,
 ``plots/*.png``, ``metrics.json`` (:class:`~fusionvo.run_record.RunRecord`), and the loggers' folders.
 
-Errors (:func:`fusionvo.utils.cli.run_job`): a bad configuration prints one ``error: ...`` line and exits
-with code 2; a failed run exits non-zero after writing ``metrics.json`` with ``"status": "failed"``. In a
-multirun a failed job is recorded the same way and returns NaN, and the other jobs go on.
+Errors (:func:`fusionvo.utils.cli.run_job`, exit codes in :mod:`fusionvo.utils.cli`): bad input (a config
+value, a missing or corrupt file, found before or during the run) prints one ``error: ...`` line and exits
+with code 2; a failed run exits non-zero; either writes ``metrics.json`` with ``"status": "failed"`` and the
+traceback to the run's ``train.log``, never to the console (``debug=true``: there too). In a multirun a
+failed job is recorded the same way and returns NaN, the other jobs go on, and the sweep exits with code 1
+and one line naming the failed jobs' folders. :func:`main` runs it all in-process.
 
 The pieces: :mod:`fusionvo.config_checks` (overrides, config), :mod:`fusionvo.builders` (system, trainer),
 :mod:`fusionvo.run_record` (metrics.json), :mod:`fusionvo.utils.loggers` (logger clean-up).
@@ -22,11 +25,9 @@ The pieces: :mod:`fusionvo.config_checks` (overrides, config), :mod:`fusionvo.bu
 from __future__ import annotations
 
 import logging
-import sys
 import time
 from pathlib import Path
 
-import hydra
 from omegaconf import DictConfig
 
 from fusionvo.builders import (
@@ -44,7 +45,7 @@ from fusionvo.run_record import (
     prepare_resume,
     print_results,
 )
-from fusionvo.utils.cli import CONF_DIR, is_multirun, is_rank_zero, one_line_errors, run_job
+from fusionvo.utils.cli import is_multirun, is_rank_zero, run_hydra_app, run_job
 from fusionvo.utils.dashboards import job_hparams, log_study_summary  # also registers ${study_group:}
 from fusionvo.utils.loggers import close_wandb, finish_loggers
 
@@ -62,8 +63,12 @@ def train(cfg: DictConfig, resume_from: Path | None = None) -> RunRecord:
     import lightning.pytorch as pl
     from hydra.utils import instantiate
 
+    from fusionvo.callbacks import stop_on_signal
+    from fusionvo.checkpoint import check_run_checkpoint
     from fusionvo.utils.run_files import write_resolved_config
 
+    if cfg.get("ckpt_path"):  # one line for a file Lightning cannot load, before anything is built
+        check_run_checkpoint(cfg.ckpt_path, fusion=cfg.fusion.name, resume=bool(cfg.get("train", True)))
     run_dir = Path(cfg.paths.output_dir)
     resumed_step = None if resume_from is None else prepare_resume(run_dir, resume_from, keep_curve=is_rank_zero())
     configure_cpu_allocator(cfg)
@@ -82,7 +87,8 @@ def train(cfg: DictConfig, resume_from: Path | None = None) -> RunRecord:
     )
     if cfg.get("train", True):
         started, data_before = time.perf_counter(), getattr(datamodule, "data_seconds", 0.0)
-        trainer.fit(system, datamodule=datamodule, ckpt_path=resume_from or cfg.get("ckpt_path"))
+        with stop_on_signal(trainer):  # Ctrl-C / SIGTERM: TrainingInterrupted, last.ckpt written at the stop
+            trainer.fit(system, datamodule=datamodule, ckpt_path=resume_from or cfg.get("ckpt_path"))
         record.add_fit(cfg.trainer, int(trainer.global_step), time.perf_counter() - started, resumed_step,
                        data_seconds=getattr(datamodule, "data_seconds", 0.0) - data_before)
         record.checkpoint = tested_checkpoint(trainer)
@@ -128,20 +134,25 @@ def run(cfg: DictConfig) -> float:
         return kept
 
     record = run_job(job, on_failure=lambda err: _record_failure(cfg, err), usage_errors=(ConfigError,),
-                     expected=(ValueError, FileNotFoundError, NonFiniteLossError), keep_going=is_multirun(),
-                     logger=log)
+                     failures=(NonFiniteLossError,), keep_going=is_multirun(), debug=cfg.get("debug", False),
+                     prog="fusionvo.train", logger=log)
     return float("nan") if record is None else record.objective(cfg.optimized_metric)
 
 
-@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="train")
-def main(cfg: DictConfig) -> float:
+def task(cfg: DictConfig) -> float:
+    """The Hydra task function (Hydra names the job, and its log file ``train.log``, after this module)."""
     return run(cfg)
 
 
+def main(argv: list[str] | None = None) -> None:
+    """``python -m fusionvo.train ARGS`` in this process (``argv``: ARGS, None: ``sys.argv[1:]``): our
+    config-group overrides checked first (one line, exit code 2), then Hydra; a failure ends in
+    ``SystemExit`` with the code of :mod:`fusionvo.utils.cli`."""
+    run_hydra_app(task, "train", argv, prog="fusionvo.train", before=check_overrides)
+
+
 def cli() -> None:
-    """Entry point: check our config-group overrides (one line, exit code 2), then hand over to Hydra."""
-    with one_line_errors((ConfigError,)):
-        check_overrides(sys.argv[1:])
+    """Entry point of ``python -m fusionvo.train``."""
     main()
 
 

@@ -6,6 +6,8 @@ and ``P_0 = I``.
 
 KITTI pose files hold one pose a line: the 12 numbers of the 3x4 matrix row-major, or a frame
 index followed by those 12 numbers (13 numbers: the variant SLAM systems use to skip frames).
+TUM files hold ``timestamp tx ty tz qx qy qz qw`` a line (seconds, the camera position, the unit
+quaternion of its rotation, scalar last); ``#`` lines are comments.
 
 This module needs NumPy only (plots live in :mod:`fusionvo.plots`), so the metrics may use it.
 """
@@ -26,6 +28,10 @@ __all__ = [
     "rebase",
     "load_kitti_poses",
     "save_kitti_poses",
+    "rotation_to_quaternion",
+    "quaternion_to_rotation",
+    "load_tum_poses",
+    "save_tum_poses",
     "sequence_name",
     "find_sequence_files",
     "load_method_folders",
@@ -251,6 +257,102 @@ def save_kitti_poses(path: str | Path, poses: np.ndarray, frame_ids: np.ndarray 
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savetxt(path, rows, fmt=fmt, delimiter=" ")
     return path
+
+
+def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
+    """Unit quaternions ``(..., 4)`` ``(qx, qy, qz, qw)``, ``qw >= 0``, of rotation matrices ``(..., 3, 3)``.
+
+    Shepperd's method: each quaternion comes from the largest of its four squared components, so it is
+    exact to rounding for any angle (a matrix that is not quite orthonormal gives the nearest one).
+
+        >>> rotation_to_quaternion(np.diag([1.0, -1.0, -1.0]))  # 180 degrees about x
+        array([1., 0., 0., 0.])
+    """
+    R = np.asarray(R, dtype=np.float64)
+    r00, r11, r22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    # 4·(w², x², y², z²) from the diagonal; the largest is the stable pivot
+    squares = np.stack([1 + r00 + r11 + r22, 1 + r00 - r11 - r22, 1 - r00 + r11 - r22, 1 - r00 - r11 + r22], -1)
+    pivot = np.argmax(squares, axis=-1)
+    root = np.sqrt(np.maximum(np.take_along_axis(squares, pivot[..., None], -1)[..., 0], 1e-300))
+    d21, d02, d10 = R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]
+    s01, s02, s12 = R[..., 0, 1] + R[..., 1, 0], R[..., 0, 2] + R[..., 2, 0], R[..., 1, 2] + R[..., 2, 1]
+    # rows: (x, y, z, w) times 2·root for pivot w, x, y, z
+    candidates = np.stack([
+        np.stack([d21, d02, d10, root * root], -1),
+        np.stack([root * root, s01, s02, d21], -1),
+        np.stack([s01, root * root, s12, d02], -1),
+        np.stack([s02, s12, root * root, d10], -1),
+    ], -2)
+    q = np.take_along_axis(candidates, pivot[..., None, None], -2)[..., 0, :] / (2 * root[..., None])
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., 3:] < 0, -q, q)
+
+
+def quaternion_to_rotation(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices ``(..., 3, 3)`` of quaternions ``(..., 4)`` ``(qx, qy, qz, qw)`` (normalised first)."""
+    q = np.asarray(q, dtype=np.float64)
+    x, y, z, w = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)
+
+
+def save_tum_poses(path: str | Path, poses: np.ndarray, timestamps: np.ndarray) -> Path:
+    """Write camera-to-world poses in TUM format: ``timestamp tx ty tz qx qy qz qw`` a line.
+
+    Args:
+        path: output file; parent folders are created.
+        poses: ``(N, 4, 4)`` or ``(N, 3, 4)`` camera-to-world poses.
+        timestamps: ``(N,)`` seconds.
+
+    Returns:
+        The path written.
+    """
+    P = as_homogeneous(poses)
+    stamps = np.asarray(timestamps, dtype=np.float64)
+    if stamps.shape != (len(P),):
+        raise ValueError(f"timestamps: expected shape ({len(P)},) to match the poses, got {stamps.shape}")
+    rows = np.concatenate([stamps[:, None], P[:, :3, 3], rotation_to_quaternion(P[:, :3, :3])], axis=1)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savetxt(path, rows, fmt=["%.6f"] + ["%.9f"] * 7, delimiter=" ")
+    return path
+
+
+def load_tum_poses(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """Load a TUM-format trajectory (``#`` comment lines and blank lines skipped).
+
+    Returns:
+        ``timestamps`` ``(N,)`` float64 seconds and ``poses`` ``(N, 4, 4)`` float64 camera-to-world.
+
+    Raises:
+        FileNotFoundError: no such file. ValueError: a line without 8 numbers, or no pose at all
+            (the message names the file and the line).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"pose file {path} does not exist")
+    rows = []
+    for line_no, line in enumerate(path.read_text().splitlines(), start=1):
+        text = line.strip()
+        if not text or text.startswith("#"):
+            continue
+        tokens = text.replace(",", " ").split()
+        if len(tokens) != 8:
+            raise _malformed(path, line_no, f"has {len(tokens)} numbers, expected 8 (timestamp tx ty tz qx qy qz qw)")
+        try:
+            rows.append([float(t) for t in tokens])
+        except ValueError as err:
+            raise _malformed(path, line_no, f"holds a non-number ({err})") from None
+    if not rows:
+        raise ValueError(f"{path}: no pose (expected lines of timestamp tx ty tz qx qy qz qw)")
+    values = np.asarray(rows)
+    poses = np.tile(np.eye(4), (len(values), 1, 1))
+    poses[:, :3, 3] = values[:, 1:4]
+    poses[:, :3, :3] = quaternion_to_rotation(values[:, 4:])
+    return values[:, 0], poses
 
 
 def sequence_name(seq: int | str) -> str:

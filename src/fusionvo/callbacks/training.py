@@ -1,44 +1,96 @@
-"""Callbacks that keep a run going: resume point, RNG state, non-finite-loss guard.
+"""Callbacks that keep a run going: resume point, RNG state, non-finite-loss guard, interrupts.
 
+* :class:`AtomicModelCheckpoint`: Lightning's ``ModelCheckpoint`` (``best.ckpt``) writing each file
+  atomically in its own folder: a run killed while writing keeps the previous file.
 * :class:`LastCheckpoint`: ``checkpoints/last.ckpt`` every N optimiser steps and when training ends,
-  written atomically (a run killed while writing keeps the previous file).
+  written the same way; the one it replaces is kept as ``last.prev.ckpt``.
 * :class:`RNGStateCallback`: torch / CUDA / NumPy / Python RNG states in every checkpoint, restored
   at the first training batch of a resumed run, so it draws the same random numbers as an unbroken one.
 * :class:`NonFiniteLossGuard`: counts the steps the system skipped for a non-finite loss (logged as
   ``train/skipped_steps``) and stops the run after ``max_nonfinite_steps`` in a row.
+* :func:`stop_on_signal`: Ctrl-C or SIGTERM during a fit stops it at the end of the training batch,
+  with a ``last.ckpt`` written there, as :class:`TrainingInterrupted`.
 """
 
 from __future__ import annotations
 
 import logging
-import os
 import random
+import signal
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from types import FrameType
 from typing import Any
+from weakref import proxy
 
 import lightning.pytorch as pl
 import numpy as np
 import torch
-from lightning.pytorch.callbacks import Callback, ModelCheckpoint
+from lightning.pytorch.callbacks import Callback, Checkpoint, ModelCheckpoint
+
+from fusionvo.checkpoint import CheckpointError, kept_previous, read_checkpoint
+from fusionvo.utils.atomic import atomic_path
 
 log = logging.getLogger(__name__)
+
+#: Exit code of a fit stopped by each signal: 128 + the signal number, as a shell reports a killed command.
+EXIT_CODES: dict[int, int] = {signal.SIGINT: 130, signal.SIGTERM: 143}
 
 
 class NonFiniteLossError(RuntimeError):
     """Raised when too many consecutive training steps had a NaN/Inf loss."""
 
 
-class LastCheckpoint(ModelCheckpoint):
+class AtomicModelCheckpoint(ModelCheckpoint):
+    """Lightning's ``ModelCheckpoint`` (same arguments) writing each file atomically in its own folder.
+
+    Lightning writes a checkpoint to the system's temporary folder and moves it into place, which is a
+    copy when that folder lies on another filesystem: a kill during the copy leaves half a file. Here
+    rank zero writes to a temporary file beside the target and renames it (:mod:`fusionvo.utils.atomic`);
+    a failed write (a full disk: :class:`~fusionvo.utils.atomic.WriteError`) leaves the previous file
+    whole. For the strategies whose checkpoint is one file written by rank zero (single device, DDP).
+    """
+
+    keep_previous = False  # rename the file it replaces to <stem>.prev.ckpt (kept_previous)
+
+    @property
+    def state_key(self) -> str:
+        # the key of Lightning's own class, so that a run checkpointed with it keeps its best score
+        return super().state_key.replace(type(self).__qualname__, "ModelCheckpoint", 1)
+
+    def _save_checkpoint(self, trainer: pl.Trainer, filepath: str) -> None:
+        if trainer.is_global_zero:
+            keep = kept_previous(filepath) if self.keep_previous else None
+            with atomic_path(filepath, keep_previous=keep) as tmp:
+                trainer.save_checkpoint(tmp, self.save_weights_only)
+        else:
+            trainer.save_checkpoint(filepath, self.save_weights_only)  # writes nothing off rank zero
+        trainer.strategy.barrier("fusionvo_atomic_checkpoint")
+        self._last_global_step_saved = trainer.global_step
+        self._last_checkpoint_saved = filepath
+        if trainer.is_global_zero:
+            for logger in trainer.loggers:
+                logger.after_save_checkpoint(proxy(self))
+
+
+class LastCheckpoint(AtomicModelCheckpoint):
     """``<dirpath>/last.ckpt``: the resume point, every ``every_n_train_steps`` steps and at the end.
 
     A mid-epoch checkpoint carries Lightning's loop state and the train loader's position
-    (:class:`fusionvo.utils.resumable.ResumableDataLoader`), so ``ckpt_path=.../last.ckpt`` continues
-    with the next batch of the same epoch.
+    (:class:`fusionvo.data.datamodule.ResumableDataLoader`), so ``ckpt_path=.../last.ckpt`` continues
+    with the next batch of the same epoch. Each save writes atomically and keeps the file it replaces
+    as ``last.prev.ckpt``, the resume point ``resume_interrupted`` falls back to when ``last.ckpt``
+    cannot be read.
 
     Args:
         dirpath: checkpoint folder (``<run_dir>/checkpoints``).
         every_n_train_steps: save period in optimiser steps (>= 1).
         filename: file stem (default ``last``).
     """
+
+    keep_previous = True
 
     def __init__(self, dirpath: str, every_n_train_steps: int = 100, filename: str = "last") -> None:
         if int(every_n_train_steps) < 1:
@@ -59,25 +111,24 @@ class LastCheckpoint(ModelCheckpoint):
     def state_key(self) -> str:
         return f"LastCheckpoint{{'dirpath': {self.dirpath!r}, 'filename': {self.filename!r}}}"
 
-    def _save_checkpoint(self, trainer: pl.Trainer, filepath: str) -> None:
-        # write next to the target and rename: os.replace is atomic, torch.save is not
-        tmp_path = f"{filepath}.tmp"
-        super()._save_checkpoint(trainer, tmp_path)
-        trainer.strategy.barrier("fusionvo_last_checkpoint")
-        if trainer.is_global_zero:
-            os.replace(tmp_path, filepath)
-        self._last_checkpoint_saved = filepath
-        trainer.strategy.barrier("fusionvo_last_checkpoint_replaced")
+    @property
+    def last_path(self) -> Path | None:
+        """Where the resume point lies (None before Lightning has set the folder up)."""
+        return None if self.dirpath is None else Path(self.dirpath) / f"{self.filename}{self.FILE_EXTENSION}"
 
     def _should_remove_checkpoint(self, trainer: pl.Trainer, previous: str, current: str) -> bool:
-        # the previous save was the same file (or its temporary name): nothing to delete
-        return os.path.abspath(previous) not in {os.path.abspath(current), os.path.abspath(f"{current}.tmp")}
+        # every save is the same file: nothing to delete
+        return Path(previous).absolute() != Path(current).absolute()
+
+    def save_now(self, trainer: pl.Trainer) -> None:
+        """Write ``last.ckpt`` at this step unless it already holds it."""
+        if self._last_global_step_saved != trainer.global_step:
+            self._save_topk_checkpoint(trainer, self._monitor_candidates(trainer))
 
     def on_train_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         if trainer.sanity_checking or trainer.fast_dev_run:
             return
-        if self._last_global_step_saved != trainer.global_step:
-            self._save_topk_checkpoint(trainer, self._monitor_candidates(trainer))
+        self.save_now(trainer)
 
 
 def _rng_states() -> dict[str, Any]:
@@ -206,3 +257,160 @@ class NonFiniteLossGuard(Callback):
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         self.skipped_steps = int(state_dict.get("skipped_steps", 0))
         self.streak = int(state_dict.get("streak", 0))
+
+
+# ------------------------------------------------------------------------------------- interrupts
+
+
+class TrainingInterrupted(SystemExit):
+    """A fit stopped by Ctrl-C (SIGINT) or SIGTERM (:func:`stop_on_signal`).
+
+    A ``SystemExit`` whose ``code`` is :attr:`exit_code`, so that no ``except Exception`` takes it for a
+    failure: it ends the process (a multirun too) without a failure record, and ``resume_interrupted``
+    goes on from its :attr:`checkpoint`. ``str()`` is the one line :attr:`message`.
+
+    Attributes:
+        message: the one line: the signal, the step, where ``last.ckpt`` is and how to resume.
+        exit_code: 130 (SIGINT) or 143 (SIGTERM).
+        signal_name: ``"SIGINT"`` or ``"SIGTERM"``.
+        step: the optimiser step at which the fit stopped.
+        checkpoint: the ``last.ckpt`` to resume from (None: none was written).
+    """
+
+    def __init__(self, message: str, exit_code: int, signal_name: str, step: int,
+                 checkpoint: Path | None) -> None:
+        super().__init__(exit_code)
+        self.message, self.exit_code, self.signal_name = message, exit_code, signal_name
+        self.step, self.checkpoint = step, checkpoint
+
+    def __str__(self) -> str:
+        return self.message
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return type(self), (self.message, self.exit_code, self.signal_name, self.step, self.checkpoint)
+
+
+class _StopNow(BaseException):
+    """Unwinds ``trainer.fit`` once a stop is due (never seen outside :func:`stop_on_signal`)."""
+
+
+class _SignalStop(Checkpoint):
+    """The state of :func:`stop_on_signal`: the signal received, and the stop at the end of a batch.
+
+    A ``Checkpoint`` callback, so that Lightning keeps it after every other one (it orders those last):
+    its batch end sees the step's RNG state and weight average taken, as a periodic save does.
+    """
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self.fitting = False  # inside the block: the handler may unwind the fit
+        self.training = False  # between on_train_start and on_train_end: a batch end will come
+        self._sigchld: Any = None
+
+    def handle(self, signum: int, frame: FrameType | None) -> None:
+        if self.signum is None:
+            self.signum = signum
+            self._quiet_workers()
+            if self.fitting and not self.training:  # setup, data preparation, sanity check: nothing to save
+                raise _StopNow
+        elif signum == signal.SIGINT and self.fitting:  # a second Ctrl-C: at once, last.ckpt is the previous save
+            raise _StopNow
+
+    def _quiet_workers(self) -> None:
+        # DataLoader workers die of the same signal (a process group's); torch's SIGCHLD handler would
+        # raise about them at any point of the step, so it is off until the fit has stopped
+        sigchld = getattr(signal, "SIGCHLD", None)
+        if sigchld is not None and callable(signal.getsignal(sigchld)):
+            self._sigchld = signal.getsignal(sigchld)
+            signal.signal(sigchld, signal.SIG_DFL)
+
+    def restore(self) -> None:
+        if self._sigchld is not None:
+            signal.signal(signal.SIGCHLD, self._sigchld)
+            self._sigchld = None
+
+    def on_train_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        self.training = True
+
+    def on_train_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        self.training = False
+
+    def on_train_batch_end(
+        self, trainer: pl.Trainer, pl_module: pl.LightningModule, outputs: Any, batch: Any, batch_idx: int
+    ) -> None:
+        requested = self.signum is not None
+        if trainer.world_size > 1:  # every rank stops at the same step
+            requested = trainer.strategy.reduce_boolean_decision(requested, all=False)
+        if not requested:
+            return
+        if self.signum is None:
+            self.signum = signal.SIGTERM  # another rank's signal
+        for callback in trainer.callbacks:
+            if isinstance(callback, LastCheckpoint):
+                callback.save_now(trainer)  # after every other callback's batch end: as a periodic save
+        raise _StopNow
+
+    def interrupted(self, trainer: pl.Trainer) -> TrainingInterrupted:
+        assert self.signum is not None
+        name = signal.Signals(self.signum).name
+        step = int(trainer.global_step)
+        last = next((c.last_path for c in trainer.callbacks if isinstance(c, LastCheckpoint)), None)
+        saved = None
+        if last is not None:
+            try:
+                saved = int(read_checkpoint(last, expect="state_dict", resume=True, mmap=True)["global_step"])
+            except (CheckpointError, FileNotFoundError):
+                saved = None
+        if saved is None:
+            message = (f"training stopped by {name} at step {step}; no last.ckpt was written "
+                       "(callbacks.last_checkpoint=null, or stopped before its first save): a rerun starts afresh")
+            return TrainingInterrupted(message, EXIT_CODES[self.signum], name, step, None)
+        message = (f"training stopped by {name} at step {step}; last.ckpt (step {saved}) is {last}: resume with "
+                   f"python -m fusionvo.train <the same overrides> ckpt_path={last}, or rerun the same command "
+                   "with resume_interrupted=true")
+        return TrainingInterrupted(message, EXIT_CODES[self.signum], name, step, last)
+
+
+@contextmanager
+def stop_on_signal(trainer: pl.Trainer) -> Iterator[None]:
+    """Around ``trainer.fit``: Ctrl-C (SIGINT) or SIGTERM (``timeout``, a cluster's pre-emption) stops the
+    fit at the end of the current training batch and raises :class:`TrainingInterrupted`.
+
+    At the stop, :class:`LastCheckpoint` writes ``last.ckpt`` for that step (as a periodic save would,
+    so the fit resumes exactly from it); a signal before the first training batch stops at once. A
+    second Ctrl-C stops at once too; ``last.ckpt`` is then the previous save (written atomically, so
+    whole). Whatever the fit raises after a signal (a SIGTERM during validation: Lightning's
+    ``SIGTERMException``; a DataLoader worker killed by the same signal) becomes the same stop.
+
+    Exit codes (:attr:`TrainingInterrupted.exit_code`, 128 + the signal number, as a shell reports a
+    command killed by it): 130 for SIGINT, 143 for SIGTERM. ``fusionvo.utils.cli.run_job`` prints the
+    message as the one line and exits with it.
+
+    Lightning's own SIGTERM handler (it tells the loops, and in DDP the other ranks) runs beside ours.
+    Outside the main thread signals cannot be caught and the block runs as it is.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    stop = _SignalStop()
+    previous = {signum: signal.getsignal(signum) for signum in EXIT_CODES}
+    for signum in EXIT_CODES:
+        signal.signal(signum, stop.handle)
+    trainer.callbacks.append(stop)
+    stop.fitting = True
+    try:
+        yield
+    except BaseException:
+        stop.fitting = False
+        if stop.signum is None:
+            raise
+        raise stop.interrupted(trainer) from None
+    finally:
+        stop.fitting = False
+        if stop in trainer.callbacks:
+            trainer.callbacks.remove(stop)
+        for signum, handler in previous.items():
+            signal.signal(signum, signal.SIG_DFL if handler is None else handler)
+        stop.restore()
+    if stop.signum is not None:  # during the last save or validation: the fit ended, the stop stands
+        raise stop.interrupted(trainer)

@@ -34,6 +34,7 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler
 from fusionvo.data.augment import AugmentConfig, apply_color_jitter, build_pyramid
 from fusionvo.data.kitti import FrameReader, PairDataset, SnippetDataset, check_root, load_sequence
 from fusionvo.metrics.conditions import load_frame_conditions, load_sections
+from fusionvo.schema import RULES
 
 log = logging.getLogger(__name__)
 
@@ -175,15 +176,10 @@ class KittiOdometryDataModule(L.LightningDataModule):
     ) -> None:
         super().__init__()
         for key, value in (("height", height), ("width", width)):
-            if not isinstance(value, int) or value <= 0 or value % 32:
-                raise ValueError(f"data.{key}={value!r}: expected a positive multiple of 32 (the networks need it)")
-        for key, value in (("batch_size", batch_size), ("eval_batch_size", eval_batch_size or 1)):
-            if not isinstance(value, int) or value < 1:
-                raise ValueError(f"data.{key}={value!r}: expected an integer >= 1")
-        if not isinstance(num_workers, int) or num_workers < 0:
-            raise ValueError(f"data.num_workers={num_workers!r}: expected an integer >= 0")
-        if not isinstance(num_scales, int) or not 1 <= num_scales <= 6:  # H, W ÷ 32 allow 6 exact halvings
-            raise ValueError(f"data.num_scales={num_scales!r}: expected an integer in 1..6")
+            RULES[f"data.{key}"](value)
+        for key, value in (("batch_size", batch_size), ("eval_batch_size", eval_batch_size),
+                           ("num_workers", num_workers), ("num_scales", num_scales), ("frame_stride", frame_stride)):
+            RULES[f"data.{key}"](value)
         self.root = Path(root)
         self.size = (height, width)
         self.batch_size = batch_size

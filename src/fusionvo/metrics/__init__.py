@@ -17,6 +17,7 @@ from fusionvo.metrics.depth import (
 )
 from fusionvo.metrics.odometry import (
     ALIGNMENTS,
+    ODOMETRY_KEYS,
     SEGMENT_LENGTHS,
     SUMMARY_KEYS,
     OdometryMetric,
@@ -32,6 +33,7 @@ from fusionvo.metrics.odometry import (
 
 __all__ = [
     "ALIGNMENTS",
+    "ODOMETRY_KEYS",
     "CONDITIONS",
     "DEPTH_METRIC_KEYS",
     "SEGMENT_LENGTHS",

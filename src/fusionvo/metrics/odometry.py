@@ -36,6 +36,7 @@ from fusionvo.trajectory import as_homogeneous, chain_relative_poses, invert_aff
 
 __all__ = [
     "ALIGNMENTS",
+    "ODOMETRY_KEYS",
     "SEGMENT_LENGTHS",
     "SUMMARY_KEYS",
     "Alignment",
@@ -51,6 +52,8 @@ __all__ = [
 
 Alignment = Literal["none", "scale", "6dof", "7dof"]
 ALIGNMENTS: tuple[str, ...] = ("none", "scale", "6dof", "7dof")
+#: The per-sequence odometry metrics (lower is better): what a run selects on and a sweeper minimises.
+ODOMETRY_KEYS: tuple[str, ...] = ("t_rel", "r_rel", "ate_rmse", "rpe_trans", "rpe_rot")
 SEGMENT_LENGTHS: tuple[int, ...] = (100, 200, 300, 400, 500, 600, 700, 800)
 SEGMENT_STEP = 10  # start a sub-sequence every 10th frame, as the devkit does
 SUMMARY_KEYS: tuple[str, ...] = ("t_rel", "r_rel", "ate_rmse", "rpe_trans", "rpe_rot")

@@ -31,6 +31,7 @@ from fusionvo.models.resnet import (
     ResNetTrunk,
     load_trunk_state,
 )
+from fusionvo.schema import expect_choice, expect_number
 
 ROTATIONS = ("axisangle", "euler")
 DEPTH_CHANNELS = (1, 3)
@@ -378,9 +379,9 @@ class MultiLayerFusionPose(PoseNet):
 
     def __init__(self, threshold: float = 0.02, exchange: str = "paper", **common) -> None:
         super().__init__(**common)
-        if exchange not in EXCHANGE_CHOICES:
-            raise ValueError(f"exchange must be one of {EXCHANGE_CHOICES}, got {exchange!r}")
-        self.threshold = float(threshold)
+        expect_choice("fusion.pose_net.exchange", exchange, EXCHANGE_CHOICES)
+        self.threshold = float(expect_number("fusion.pose_net.threshold", threshold, low=0, high=1,
+                                             low_open=True, high_open=True))
         spec = None if exchange == "none" else ExchangeSpec(threshold=threshold, mode=exchange)
         self.encoder = ResNetTrunk((3, 3), num_streams=2, exchange=spec, pretrained=common.get("pretrained"))
         self.regressor = PoseRegressor(self.feature_size)

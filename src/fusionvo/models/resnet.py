@@ -421,9 +421,9 @@ def load_torchvision_resnet18(trunk: ResNetTrunk, path: str | Path) -> None:
         raise FileNotFoundError(
             f"pretrained ResNet-18 weights not found: {path} (expected a local .pth file)"
         )
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    from fusionvo.checkpoint import read_checkpoint  # imports fusionvo.models: not at module level
+
+    state = read_checkpoint(path, expect="mapping")
     if isinstance(state, dict) and "state_dict" in state and isinstance(state["state_dict"], dict):
         state = state["state_dict"]
-    if not isinstance(state, dict):
-        raise ValueError(f"{path}: expected a torchvision resnet18 state dict, got {type(state).__name__}")
     load_trunk_state(trunk, state, str(path), imagenet=True)

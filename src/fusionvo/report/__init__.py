@@ -13,10 +13,11 @@ and :mod:`~fusionvo.report.compare` (pure: the table, the paired differences, RP
 
 from fusionvo.report.cli import _positional_to_override, main, make_report
 from fusionvo.report.compare import comparisons, condition_table
+from fusionvo.report.labels import PAPER_ORDER
 from fusionvo.report.records import JobRun, collect_runs, read_job
 from fusionvo.report.render import format_cell, to_markdown, write_csv, write_report
 from fusionvo.report.stats import mean_interval, paired_difference, t_quantile
-from fusionvo.report.table import BASELINE_LABEL, PAPER_ORDER, Cell, Column, ReportTable, Row, build_table
+from fusionvo.report.table import BASELINE_LABEL, Cell, Column, ReportTable, Row, build_table
 
 __all__ = [
     "BASELINE_LABEL", "PAPER_ORDER", "Cell", "Column", "JobRun", "ReportTable", "Row", "_positional_to_override",

@@ -13,7 +13,7 @@ from fusionvo.report.figures import plot_condition_errors, plot_trajectories
 from fusionvo.report.records import collect_runs
 from fusionvo.report.render import print_table, write_report
 from fusionvo.report.table import build_table
-from fusionvo.utils.cli import CONF_DIR, fail, one_line_errors
+from fusionvo.utils.cli import run_hydra_app, run_job
 
 
 def make_report(
@@ -49,14 +49,17 @@ def make_report(
     return {"table": table, **paths, "plots": plot_paths}
 
 
-def _hydra_main(cfg: DictConfig) -> None:
-    if OmegaConf.is_missing(cfg, "dir"):
-        fail("no multirun folder given: python -m fusionvo.report DIR (or dir=DIR)")
-    with one_line_errors():
-        figure = cfg.get("figure") or {}
-        make_report(cfg.dir, gt_dir=cfg.gt_dir, alignment=cfg.alignment, decimals=cfg.decimals, plots=cfg.plots,
-                    figure_sequence=figure.get("sequence"), figure_variants=list(figure.get("variants", ["rgb", "mlf"])))
+def task(cfg: DictConfig) -> None:
+    """The Hydra task function: :func:`make_report` of ``dir`` (:func:`fusionvo.utils.cli.run_job`)."""
+    run_job(lambda: _run(cfg), debug=cfg.get("debug", False), prog="fusionvo.report")
 
+
+def _run(cfg: DictConfig) -> None:
+    if OmegaConf.is_missing(cfg, "dir"):
+        raise ValueError("no multirun folder given: python -m fusionvo.report DIR (or dir=DIR)")
+    figure = cfg.get("figure") or {}
+    make_report(cfg.dir, gt_dir=cfg.gt_dir, alignment=cfg.alignment, decimals=cfg.decimals, plots=cfg.plots,
+                figure_sequence=figure.get("sequence"), figure_variants=list(figure.get("variants", ["rgb", "mlf"])))
 
 
 # Hydra flags whose next argument is their value, not a positional DIR.
@@ -76,11 +79,11 @@ def _positional_to_override(argv: list[str]) -> list[str]:
     return converted
 
 
-def main() -> None:
-    import hydra
-
-    sys.argv = [sys.argv[0], *_positional_to_override(sys.argv[1:])]
-    hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="report")(_hydra_main)()
+def main(argv: list[str] | None = None) -> None:
+    """``python -m fusionvo.report ARGS`` in this process (``argv``: ARGS, None: ``sys.argv[1:]``); a
+    failure ends in ``SystemExit`` with the code of :mod:`fusionvo.utils.cli`."""
+    args = _positional_to_override(list(sys.argv[1:] if argv is None else argv))
+    run_hydra_app(task, "report", args, prog="fusionvo.report")
 
 
 if __name__ == "__main__":

@@ -46,12 +46,25 @@ class JobRun:
     depth_init: str | None = None  # the checkpoint the depth net started from
     commit: str | None = None  # the commit the job ran at (metrics.json provenance)
     dirty: bool | None = None  # whether that checkout had uncommitted changes
+    code_digest: str | None = None  # the training code's digest (metrics.json provenance)
+    machine: str | None = None  # "CPU [ISA], precision" it trained on
     conditions: ConditionBlock = field(default_factory=dict)
     baseline_conditions: ConditionBlock = field(default_factory=dict)
 
     def trajectory_path(self, seq: str) -> Path:
         """Predicted camera-to-world trajectory of test sequence ``seq`` (KITTI format)."""
         return self.job_dir / "trajectories" / f"{seq}.txt"
+
+
+def _machine(hardware: object) -> str | None:
+    """``"AMD EPYC [AVX2], 32-true"`` of a record's ``provenance.hardware`` (None when it has none)."""
+    if not isinstance(hardware, dict) or not hardware.get("cpu"):
+        return None
+    isa = hardware.get("cpu_isa")
+    isa_text = f" [{', '.join(isa)}]" if isinstance(isa, list) and isa else ""
+    gpu = f" + {hardware['gpu']}" if hardware.get("gpu") else ""
+    precision = f", {hardware['precision']}" if hardware.get("precision") else ""
+    return f"{hardware['cpu']}{isa_text}{gpu}{precision}"
 
 
 def _first_line(text: str | None) -> str:
@@ -143,7 +156,7 @@ def _is_job_dir(path: Path) -> bool:
 
 
 def _job_sort_key(path: Path) -> tuple[tuple[int, int | str], ...]:
-    # Hydra numbers jobs 0, 1, ..., 10 (run_study: seed0-0, ..., seed0-10): numbers in numeric order.
+    # Hydra numbers jobs 0, 1, ..., 10 (a study's: seed0-0, ..., seed0-10): numbers in numeric order.
     return tuple((0, int(part)) if part.isdigit() else (1, part) for part in re.split(r"(\d+)", path.name) if part)
 
 
@@ -196,6 +209,8 @@ def read_job(job_dir: Path) -> JobRun:
     return JobRun(
         commit=provenance.get("commit") if isinstance(provenance.get("commit"), str) else None,
         dirty=provenance.get("dirty") if isinstance(provenance.get("dirty"), bool) else None,
+        code_digest=provenance.get("code_digest") if isinstance(provenance.get("code_digest"), str) else None,
+        machine=_machine(provenance.get("hardware")),
         conditions=_condition_block(metrics.get("test_conditions")) if status == "ok" else {},
         baseline_conditions=_condition_block(metrics.get("baseline_straight_conditions")),
         run_values=run_values,

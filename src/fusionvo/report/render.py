@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import math
-from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -15,6 +14,7 @@ from fusionvo.report.compare import (
     comparisons,
     condition_table,
 )
+from fusionvo.report.sources import commits_line, depth_start_line, machines_line
 from fusionvo.report.table import AVERAGE, RUN, Cell, ReportTable, Row
 
 METHODS = (
@@ -169,36 +169,6 @@ def conditions_markdown(table: ReportTable, decimals: int = 3) -> str | None:
     return _markdown_table(["variant", "n", *titles], body)
 
 
-def commits_line(table: ReportTable) -> str:
-    """The commits the study's jobs ran at, with their job counts (a dirty tree marked)."""
-    counted = Counter((run.commit[:10] if run.commit else "unknown") + (" (dirty)" if run.dirty else "")
-                      for row in table.rows for run in row.runs if row.kind != "baseline")
-    return "Commits: " + "; ".join(f"{c} ({n} job{'s' * (n > 1)})" for c, n in sorted(counted.items())) + ".\n"
-
-
-def _start_name(path: str | None) -> str:
-    """The checkpoint's last three path parts (the study's cache: ``depth_start/<fingerprint>/
-    depth_start_<weights digest>.ckpt``), which name it on any machine; the folder above is local."""
-    if not path:
-        return "none (fresh depth net)"
-    parts = Path(path).parts
-    return path if len(parts) <= 3 else ".../" + "/".join(parts[-3:])
-
-
-def _depth_start_line(table: ReportTable) -> str:
-    """Which depth-net start the variants used (``model.depth_init``); with several, the seeds of each,
-    since the paired differences pair runs of one seed (and so of one start)."""
-    seeds: dict[str, set] = {}
-    for row in table.rows:
-        for run in row.runs if row.kind == "variant" else ():
-            seeds.setdefault(_start_name(run.depth_init), set()).add(run.seed)
-    if len(seeds) < 2:
-        return f"Depth start (model.depth_init): {next(iter(seeds), 'n/a')}.\n"
-    named = [f"{start} (seed{'s' * (len(s) > 1)} {', '.join(str(x) for x in sorted(s, key=lambda x: (x is None, x or 0)))})"
-             for start, s in sorted(seeds.items())]
-    return f"Depth starts (model.depth_init): {'; '.join(named)}.\n"
-
-
 def _relative(path: Path, out: Path) -> str:
     return (Path(path).relative_to(out) if Path(path).is_relative_to(out) else Path(path)).as_posix()
 
@@ -226,8 +196,9 @@ def write_report(
         "r_rel in deg/100 m, RPE per frame pair (m, deg); depth abs_rel of the depth net (median-scaled); "
         "exchanged % = exchanged share of the exchangeable channels, mean over CE layers and streams "
         "(mlf only).\n",
-        _depth_start_line(table),
+        depth_start_line(table),
         commits_line(table),
+        machines_line(table),
         to_markdown(table, decimals),
     ]
     if table.notes:

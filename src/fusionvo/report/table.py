@@ -13,10 +13,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fusionvo.report.records import AVERAGE, FUSION_OVERRIDE_KEYS, JobRun
+from fusionvo.report.labels import fusion_rank, param_sort_value, row_label, short_paths, swept_keys
+from fusionvo.report.records import AVERAGE, JobRun
 from fusionvo.report.stats import Interval, mean_interval
 
-PAPER_ORDER: tuple[str, ...] = ("rgb", "depth", "early", "late", "middle", "mlf")
 # (metrics.json key, column title) in the paper's order; every metric is "lower is better".
 METRICS: tuple[tuple[str, str], ...] = (
     ("ate_rmse", "RMSE (m)"),
@@ -88,55 +88,6 @@ class ReportTable:
     notes: list[str] = field(default_factory=list)
 
 
-# Keys that belong to a seed's replicate, not to a treatment: a study whose seeds were trained from
-# different depth starts (one per machine) pools them; the report names each start with its seeds.
-REPLICATE_KEYS = frozenset({"model.depth_init"})
-
-
-def _swept_keys(runs: Sequence[JobRun]) -> list[str]:
-    """Override keys whose value differs between jobs, except the fusion, seed and replicate keys."""
-    keys = sorted({k for run in runs for k in run.overrides})
-    swept = []
-    for key in keys:
-        if key in FUSION_OVERRIDE_KEYS or key in REPLICATE_KEYS or key.split(".")[-1] == "seed" \
-                or key.startswith("hydra."):
-            continue
-        if len({run.overrides.get(key) for run in runs}) > 1:
-            swept.append(key)
-    return swept
-
-
-def _fusion_rank(fusion: str) -> tuple[int, str]:
-    return (PAPER_ORDER.index(fusion), "") if fusion in PAPER_ORDER else (len(PAPER_ORDER), fusion)
-
-
-def _short_paths(runs: Sequence[JobRun], swept: Sequence[str]) -> dict[str, str]:
-    """Swept path values (a checkpoint of ``model.pose_init``, ...) by file name, where that names one path."""
-    short: dict[str, str] = {}
-    for key in swept:
-        paths = {run.overrides[key] for run in runs if "/" in (run.overrides.get(key) or "")}
-        names = {path: path.rsplit("/", 1)[-1] for path in paths}
-        if len(set(names.values())) == len(names):
-            short.update(names)
-    return short
-
-
-def _label(fusion: str, params: dict[str, str], short: dict[str, str] | None = None) -> str:
-    short = short or {}
-    extra = ", ".join(f"{k}={short.get(v, v)}" for k, v in params.items() if v is not None)
-    return f"{fusion} ({extra})" if extra else fusion
-
-
-def _param_sort_value(value: str | None) -> tuple[int, float, str]:
-    # Numeric sweep values in numeric order (1e-3 before 1e-2), others alphabetically.
-    if value is None:
-        return (0, 0.0, "")
-    try:
-        return (1, float(value), value)
-    except ValueError:
-        return (2, 0.0, value)
-
-
 def _run_values(run_block: dict[str, dict[str, float]], sequences: list[str], column: Column) -> float | None:
     """One run's value for a column; the average falls back to the mean over the sequences."""
     if column.seq in run_block and column.metric in run_block[column.seq]:
@@ -184,8 +135,8 @@ def build_table(runs: Sequence[JobRun]) -> ReportTable:
     columns = [Column(seq, m) for seq in [*sequences, AVERAGE] for m, _ in METRICS]
     columns += [Column(AVERAGE, m) for m, _ in AVERAGE_ONLY_METRICS]
     columns += [Column(RUN, m) for m, _ in RUN_METRICS if any(m in r.run_values for r in ok_runs)]
-    swept = _swept_keys(runs)
-    short = _short_paths(runs, swept)
+    swept = swept_keys(runs)
+    short = short_paths(runs, swept)
     notes: list[str] = []
 
     groups: dict[tuple[str, tuple], list[JobRun]] = {}
@@ -195,17 +146,17 @@ def build_table(runs: Sequence[JobRun]) -> ReportTable:
 
     def group_order(item: tuple[tuple[str, tuple], list[JobRun]]):
         (fusion, params), _ = item
-        return (_fusion_rank(fusion), [_param_sort_value(v) for _, v in params])
+        return (fusion_rank(fusion), [param_sort_value(v) for _, v in params])
 
     rows: list[Row] = []
     for (fusion, params), members in sorted(groups.items(), key=group_order):
         params_dict = {k: v for k, v in params if v is not None}
         seeds = [r.seed for r in members]
         if len(set(seeds)) < len(seeds):
-            notes.append(f"{_label(fusion, params_dict, short)}: several jobs share a seed ({seeds}); all are pooled")
+            notes.append(f"{row_label(fusion, params_dict, short)}: several jobs share a seed ({seeds}); all are pooled")
         rows.append(
             Row(
-                label=_label(fusion, params_dict, short),
+                label=row_label(fusion, params_dict, short),
                 kind="variant",
                 fusion=fusion,
                 params=params_dict,
@@ -256,7 +207,7 @@ def build_table(runs: Sequence[JobRun]) -> ReportTable:
             params_dict["seed"] = str(run.seed)
         rows.append(
             Row(
-                label=f"{_label(run.fusion, params_dict, short)} [job {run.job}]",
+                label=f"{row_label(run.fusion, params_dict, short)} [job {run.job}]",
                 kind="failed",
                 fusion=run.fusion,
                 params=params_dict,

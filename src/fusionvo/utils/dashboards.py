@@ -5,7 +5,7 @@ At the end of a run :func:`log_study_summary` hands every logger the job's hyper
 ``seed`` and ``experiment_name``) and its final test metrics (:func:`final_metrics`):
 
 - TensorBoard: one HParams entry per job (``TensorBoardLogger.log_hyperparams(params, metrics)``
-  writes the hparams plugin's experiment / session summaries and the metrics as scalars), so a
+  writes the hparams plugin's experiment summaries and the metrics as scalars), so a
   multirun's jobs are compared in the HParams view of ``tensorboard --logdir <sweep_dir>``.
 - Weights & Biases: ``config["swept"] = {key: value}`` and the metrics in the run summary. Runs are
   grouped by study: ``conf/logger/wandb.yaml`` sets ``group: ${study_group:...}`` (:func:`study_group`).

@@ -20,19 +20,16 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 PACKAGES: tuple[str, ...] = ("torch", "lightning", "hydra-core", "fusionvo")
-# keys that say how a run is shown (images, progress, summaries), not what it learns: the config hash
-# and the study's depth-start fingerprint both leave them out, so moving or retuning them keeps a study
-RESULT_NEUTRAL_KEYS: tuple[str, ...] = (
-    "model.log_images_every_n_steps", "model.num_log_images", "model.compile",
-    "callbacks.image_panels", "callbacks.run_outputs", "callbacks.progress_bar", "callbacks.model_summary", "callbacks.lr_monitor",
+#: What a run's identity leaves out: where and how it is kept and shown, never what it learns. Everything
+#: else of the resolved config is its identity, so a new option needs no entry here to be hashed.
+RESULT_NEUTRAL: tuple[str, ...] = (
+    "paths", "logger", "debug", "skip_completed", "skip_failed", "resume_interrupted",
+    "callbacks.image_panels", "callbacks.run_outputs", "callbacks.progress_bar", "callbacks.model_summary",
+    "callbacks.lr_monitor", "callbacks.run_plan",
 )
-# ... plus where or how a run is kept: a resumed study may change them
-CONFIG_HASH_IGNORED: tuple[str, ...] = ("paths", "skip_completed", "skip_failed", "resume_interrupted", "logger",
-                                         *RESULT_NEUTRAL_KEYS)
-# Options added after runs were recorded, left out of the hashes while at their off value: a run that does
-# not use one learns what it learned before, so its recorded jobs and the cached depth start stay valid.
-INERT_WHEN_OFF: dict[str, Any] = {"model.pose_init": None, "model.depth_net.normalize_input": "fixed"}
 _SOURCE = Path(__file__).resolve().parents[1]
+#: What the code digest covers: the package's Python and the configs it composes.
+CODE_GLOBS: tuple[tuple[str, str], ...] = (("src/fusionvo", "*.py"), ("conf", "*.yaml"))
 
 
 @lru_cache(maxsize=1)
@@ -73,12 +70,61 @@ def hardware() -> dict[str, Any]:
     except OSError:
         pass
     gpus = [torch.cuda.get_device_name(i) for i in range(torch.cuda.device_count())] if torch.cuda.is_available() else []
-    return {"cpu": cpu, "cpu_count": os.cpu_count(), "gpu": gpus[0] if gpus else None, "gpu_count": len(gpus)}
+    return {"cpu": cpu, "cpu_isa": cpu_isa(), "cpu_count": os.cpu_count(), "gpu": gpus[0] if gpus else None,
+            "gpu_count": len(gpus)}
+
+
+#: ``/proc/cpuinfo`` flags that decide how fast a step runs, fastest first (AMX, AVX-512 bf16, AVX-512, AVX2).
+ISA_FLAGS: tuple[tuple[str, str], ...] = (("amx_bf16", "AMX"), ("avx512_bf16", "AVX-512 bf16"),
+                                          ("avx512f", "AVX-512"), ("avx2", "AVX2"))
+
+
+def cpu_isa(cpuinfo: str | None = None) -> list[str]:
+    """The vector instruction sets of :data:`ISA_FLAGS` this CPU has, fastest first (``[]`` off Linux).
+
+    "AMD EPYC" names both AVX2-only and AVX-512 machines; this tells them apart.
+
+    >>> cpu_isa("flags : fpu avx2 avx512f avx512_bf16")
+    ['AVX-512 bf16', 'AVX-512', 'AVX2']
+    """
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            return []
+    flags: set[str] = set()
+    for line in cpuinfo.splitlines():
+        if line.startswith("flags"):
+            flags = set(line.split(":", 1)[1].split())
+            break
+    return [name for flag, name in ISA_FLAGS if flag in flags]
+
+
+@lru_cache(maxsize=1)
+def code_digest(root: str | Path | None = None) -> str:
+    """A digest of the training code: every file of :data:`CODE_GLOBS` below the checkout, path and bytes.
+
+    Two runs with one digest ran the same code and configs, whatever their commits say (a dirty tree
+    included). An installed package without its checkout digests its own ``fusionvo`` folder and ``conf``.
+    """
+    base = Path(root) if root is not None else _SOURCE.parents[1]
+    digest = hashlib.sha256()
+    for folder, pattern in CODE_GLOBS:
+        top = base / folder
+        if not top.is_dir() and folder == "src/fusionvo":
+            top = _SOURCE
+        for path in sorted(top.rglob(pattern)):
+            if "__pycache__" in path.parts:
+                continue
+            digest.update(f"{folder}/{path.relative_to(top).as_posix()}\0".encode())
+            digest.update(path.read_bytes())
+            digest.update(b"\0")
+    return digest.hexdigest()[:16]
 
 
 def provenance() -> dict[str, Any]:
-    """``{"commit", "dirty", "versions": {package: version}, "hardware": {...}}``."""
-    return {**git_state(), "versions": package_versions(), "hardware": hardware()}
+    """``{"commit", "dirty", "code_digest", "versions": {package: version}, "hardware": {...}}``."""
+    return {**git_state(), "code_digest": code_digest(), "versions": package_versions(), "hardware": hardware()}
 
 
 def _without_prefix(node: Any, prefix: str, marker: str = "<run_dir>") -> Any:
@@ -92,31 +138,37 @@ def _without_prefix(node: Any, prefix: str, marker: str = "<run_dir>") -> Any:
     return node
 
 
-def drop_keys(content: dict[str, Any], dotted_keys: tuple[str, ...]) -> dict[str, Any]:
-    """``content`` (a plain nested dict, changed in place) without the ``dotted_keys`` it has, nor the
-    :data:`INERT_WHEN_OFF` keys at their off value."""
-    for dotted in (*dotted_keys, *INERT_WHEN_OFF):
+def drop_keys(content: dict[str, Any], dotted_keys: tuple[str, ...] = RESULT_NEUTRAL) -> dict[str, Any]:
+    """``content`` (a plain nested dict, changed in place) without the ``dotted_keys`` it has."""
+    for dotted in dotted_keys:
         *parents, last = dotted.split(".")
         node: Any = content
         for key in parents:
             node = node.get(key) if isinstance(node, dict) else None
-        if isinstance(node, dict) and last in node and (dotted in dotted_keys or node[last] == INERT_WHEN_OFF[dotted]):
-            node.pop(last)
+        if isinstance(node, dict):
+            node.pop(last, None)
     return content
 
 
-def config_hash(cfg: DictConfig) -> str:
-    """A stable hash of the resolved config, without :data:`CONFIG_HASH_IGNORED` and the run dir's path.
+def identity(cfg: DictConfig) -> dict[str, Any]:
+    """What a run learns from: the resolved config without :data:`RESULT_NEUTRAL`, paths re-rooted.
 
-    Paths below the run dir and below ``paths.root_dir`` are hashed relative to them, so a study
-    resumed from another checkout (another machine, the records under ``experiments/results/``)
-    keeps its jobs.
+    Paths below the run dir read ``<run_dir>/...`` and paths below ``paths.root_dir`` read
+    ``<root_dir>/...``, so a study resumed from another checkout keeps its jobs.
     """
     content = OmegaConf.to_container(cfg, resolve=True)
     assert isinstance(content, dict)
     paths = content.get("paths") or {}
     content = _without_prefix(content, str(paths.get("output_dir") or ""))
     content = _without_prefix(content, str(paths.get("root_dir") or ""), "<root_dir>")
-    drop_keys(content, CONFIG_HASH_IGNORED)
-    payload = json.dumps(content, sort_keys=True, default=str)
-    return hashlib.sha256(payload.encode()).hexdigest()[:20]
+    return drop_keys(content)
+
+
+def digest(content: Any) -> str:
+    """A stable 20-hex-digit digest of a JSON-able ``content`` (sorted keys)."""
+    return hashlib.sha256(json.dumps(content, sort_keys=True, default=str).encode()).hexdigest()[:20]
+
+
+def config_hash(cfg: DictConfig) -> str:
+    """The digest of :func:`identity`: two runs with one hash train the same thing."""
+    return digest(identity(cfg))

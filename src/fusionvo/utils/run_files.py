@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -18,6 +17,7 @@ import numpy as np
 
 from fusionvo.metrics import OdometryResult, average_summaries, condition_breakdown, kitti_odometry_metrics
 from fusionvo.trajectory import chain_relative_poses, relative_poses
+from fusionvo.utils.atomic import atomic_write_text
 
 METRICS_FILE = "metrics.json"
 
@@ -90,22 +90,15 @@ def json_safe(value: Any) -> Any:
 
 def write_metrics_json(run_dir: str | Path, payload: Mapping[str, Any]) -> Path:
     """Write ``<run_dir>/metrics.json`` atomically (a killed job never leaves half a file)."""
-    path = Path(run_dir) / METRICS_FILE
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(json_safe(payload), indent=2, allow_nan=False) + "\n")
-    os.replace(tmp, path)
-    return path
+    text = json.dumps(json_safe(payload), indent=2, allow_nan=False) + "\n"
+    return atomic_write_text(Path(run_dir) / METRICS_FILE, text)
 
 
 def write_resolved_config(run_dir: str | Path, cfg: Any) -> Path:
-    """Write ``<run_dir>/config.yaml``: the composed config with every interpolation resolved."""
+    """Write ``<run_dir>/config.yaml`` (atomically): the composed config with every interpolation resolved."""
     from omegaconf import OmegaConf
 
-    path = Path(run_dir) / "config.yaml"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(OmegaConf.to_yaml(cfg, resolve=True))
-    return path
+    return atomic_write_text(Path(run_dir) / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
 
 
 def read_metrics_json(run_dir: str | Path) -> dict[str, Any]:

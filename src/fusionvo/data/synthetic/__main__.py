@@ -1,4 +1,4 @@
-"""CLI: ``python -m fusionvo.data.synthetic out=DIR [config=FILE.yaml] [force=true] [progress=false] key=value ...``
+"""CLI: ``python -m fusionvo.data.synthetic out=DIR [config=FILE.yaml] [force=true] [progress=false] [debug=true] key=value ...``
 
 ``key=value`` pairs override SyntheticConfig fields (OmegaConf dotlist, type-checked); ``config`` loads a
 YAML of fields first (e.g. conf/data/synthetic_generator/paper.yaml). Without ``force=true`` an existing
@@ -17,7 +17,7 @@ from omegaconf.errors import OmegaConfBaseException
 from .config import SyntheticConfig, dataset_fingerprint
 from .writer import ensure_synthetic_dataset, generate_dataset
 
-CLI_KEYS = ("out", "config", "force", "progress")
+CLI_KEYS = ("out", "config", "force", "progress", "debug")  # debug: the error policy's (utils.cli)
 
 
 def parse_args(argv: list[str]) -> tuple[SyntheticConfig, Path, bool, bool]:
@@ -43,7 +43,9 @@ def parse_args(argv: list[str]) -> tuple[SyntheticConfig, Path, bool, bool]:
         merged = OmegaConf.merge(schema, OmegaConf.from_dotlist(overrides))
         cfg = OmegaConf.to_object(merged)
     except OmegaConfBaseException as err:
-        raise ValueError(f"bad synthetic generator config: {err}") from err
+        from fusionvo.utils.cli import one_line
+
+        raise ValueError(f"bad synthetic generator config: {one_line(err)}") from err
     truthy = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
     flags = {}
     for key, default in (("force", False), ("progress", True)):
@@ -54,16 +56,22 @@ def parse_args(argv: list[str]) -> tuple[SyntheticConfig, Path, bool, bool]:
     return cfg, Path(cli["out"]), flags["force"], flags["progress"]
 
 
-def main(argv: list[str] | None = None) -> int:
-    from fusionvo.utils.cli import one_line_errors
-
-    with one_line_errors():
-        cfg, out, force, progress = parse_args(sys.argv[1:] if argv is None else argv)
+def generate(argv: list[str]) -> int:
+    """The CLI's work: parse the arguments, generate (or keep) the dataset."""
+    cfg, out, force, progress = parse_args(argv)
     start = time.perf_counter()
     make = generate_dataset if force else ensure_synthetic_dataset
     root = make(cfg, out, progress=progress)
     print(f"synthetic dataset {dataset_fingerprint(cfg)} at {root} ({time.perf_counter() - start:.1f} s)")
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m fusionvo.data.synthetic ARGS`` in this process (``argv``: ARGS, None: ``sys.argv[1:]``); a
+    failure ends in ``SystemExit`` with the code of :mod:`fusionvo.utils.cli` (bad input: one line, 2)."""
+    from fusionvo.utils.cli import run_main
+
+    return run_main(generate, argv, prog="fusionvo.data.synthetic")
 
 
 if __name__ == "__main__":

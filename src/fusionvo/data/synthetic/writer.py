@@ -13,6 +13,7 @@ Layout under ``out``::
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import shutil
@@ -22,6 +23,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
+from fusionvo.utils.atomic import WriteError, atomic_write_text
 
 from .config import (
     SyntheticConfig,
@@ -46,16 +49,16 @@ def write_calib(path: Path, K: np.ndarray, baseline: float = 0.54) -> None:
         P = np.concatenate([K, np.array([[tx], [0.0], [0.0]])], axis=1)
         rows.append(f"{name}: " + " ".join(f"{v:.12e}" for v in P.ravel()))
     rows.append("Tr: " + " ".join(f"{v:.12e}" for v in np.eye(4)[:3].ravel()))
-    path.write_text("\n".join(rows) + "\n")
+    atomic_write_text(path, "\n".join(rows) + "\n")
 
 
 def write_poses(path: Path, poses: np.ndarray) -> None:
     """Camera-to-world (N, 4, 4) -> N lines of 12 numbers (3x4 row-major)."""
-    path.write_text("".join(" ".join(f"{v:.9e}" for v in P[:3].ravel()) + "\n" for P in poses))
+    atomic_write_text(path, "".join(" ".join(f"{v:.9e}" for v in P[:3].ravel()) + "\n" for P in poses))
 
 
 def write_times(path: Path, n_frames: int, fps: float) -> None:
-    path.write_text("".join(f"{i / fps:.6e}\n" for i in range(n_frames)))
+    atomic_write_text(path, "".join(f"{i / fps:.6e}\n" for i in range(n_frames)))
 
 
 def write_conditions(path: Path, plan: MotionPlan) -> None:
@@ -66,7 +69,7 @@ def write_conditions(path: Path, plan: MotionPlan) -> None:
         "darkness": [round(float(d), 5) for d in c.darkness],
         "label": [c.section_of(i) for i in range(plan.n_frames)],
     }
-    path.write_text(json.dumps(data) + "\n")
+    atomic_write_text(path, json.dumps(data) + "\n")
 
 
 def encode_depth(depth: np.ndarray) -> np.ndarray:
@@ -83,10 +86,11 @@ def _render_chunk(task: tuple[str, str, int, int, int]) -> int:
     for frame in range(start, stop):
         image, depth = seq.render(frame)
         name = f"{frame:06d}.png"
-        if not cv2.imwrite(str(seq_dir / "image_2" / name), cv2.cvtColor(image, cv2.COLOR_RGB2BGR), compression):
-            raise OSError(f"cv2.imwrite failed for {seq_dir / 'image_2' / name}")
-        if not cv2.imwrite(str(seq_dir / "depth" / name), encode_depth(depth), compression):
-            raise OSError(f"cv2.imwrite failed for {seq_dir / 'depth' / name}")
+        # the frames go into the generation's temporary folder, which replaces ``out`` only when complete
+        for path, pixels in ((seq_dir / "image_2" / name, cv2.cvtColor(image, cv2.COLOR_RGB2BGR)),
+                             (seq_dir / "depth" / name, encode_depth(depth))):
+            if not cv2.imwrite(str(path), pixels, compression):
+                raise WriteError(errno.EIO, f"{path}: could not be written (cv2.imwrite failed; is the disk full?)")
     return stop - start
 
 
@@ -120,9 +124,9 @@ def _write_into(cfg: SyntheticConfig, root: Path, progress: bool) -> None:
                 bar.advance(job, _render_chunk(task))
         else:
             run_tasks(tasks, workers, lambda done: bar.advance(job, done))
-    (root / "splits.json").write_text(json.dumps(splits, indent=2) + "\n")
-    (root / "generator_config.json").write_text(json.dumps(config_content(cfg), indent=2, sort_keys=True) + "\n")
-    (root / FINGERPRINT_FILE).write_text(dataset_fingerprint(cfg) + "\n")
+    atomic_write_text(root / "splits.json", json.dumps(splits, indent=2) + "\n")
+    atomic_write_text(root / "generator_config.json", json.dumps(config_content(cfg), indent=2, sort_keys=True) + "\n")
+    atomic_write_text(root / FINGERPRINT_FILE, dataset_fingerprint(cfg) + "\n")
 
 
 def read_fingerprint(out: str | Path) -> str | None:

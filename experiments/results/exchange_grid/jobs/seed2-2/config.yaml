@@ -39,7 +39,7 @@ data:
     png_compression: 3
     workers: 2
   _target_: fusionvo.data.KittiOdometryDataModule
-  root: /work/main/data/synthetic_96x320
+  root: data/synthetic_96x320
   height: 64
   width: 192
   batch_size: 6
@@ -128,7 +128,7 @@ model:
   detach_pose_disp: false
   pose_lr_scale: 3
   exchange_lr_scale: 50
-  depth_init: /work/main/data/depth_start/cd4e8c6e21d63e779807/depth_start_160fc7a9fcd0.ckpt
+  depth_init: data/depth_start/cd4e8c6e21d63e779807/depth_start_160fc7a9fcd0.ckpt
   pose_init: null
   depth_frozen_steps: 200
   compile: false
@@ -140,7 +140,7 @@ model:
   alignment: 7dof
 trainer:
   _target_: lightning.pytorch.Trainer
-  default_root_dir: /work/main/logs/study/exchange_grid/2026-12-21_18-25-15/seed2-2
+  default_root_dir: logs/study/exchange_grid/2026-12-21_18-25-15/seed2-2
   accelerator: cpu
   devices: 1
   num_nodes: 1
@@ -163,14 +163,14 @@ trainer:
 logger:
   csv:
     _target_: lightning.pytorch.loggers.CSVLogger
-    save_dir: /work/main/logs/study/exchange_grid/2026-12-21_18-25-15/seed2-2
+    save_dir: logs/study/exchange_grid/2026-12-21_18-25-15/seed2-2
     name: csv
     version: ''
     flush_logs_every_n_steps: 50
 callbacks:
   model_checkpoint:
     _target_: lightning.pytorch.callbacks.ModelCheckpoint
-    dirpath: /work/main/logs/study/exchange_grid/2026-12-21_18-25-15/seed2-2/checkpoints
+    dirpath: logs/study/exchange_grid/2026-12-21_18-25-15/seed2-2/checkpoints
     filename: best
     monitor: val/rpe_rot_avg
     mode: min
@@ -182,7 +182,7 @@ callbacks:
     save_weights_only: true
   last_checkpoint:
     _target_: fusionvo.callbacks.LastCheckpoint
-    dirpath: /work/main/logs/study/exchange_grid/2026-12-21_18-25-15/seed2-2/checkpoints
+    dirpath: logs/study/exchange_grid/2026-12-21_18-25-15/seed2-2/checkpoints
     every_n_train_steps: 140
   rng_state:
     _target_: fusionvo.callbacks.RNGStateCallback
@@ -204,9 +204,9 @@ callbacks:
     num_images: 2
   run_outputs:
     _target_: fusionvo.callbacks.RunOutputs
-    dirpath: /work/main/logs/study/exchange_grid/2026-12-21_18-25-15/seed2-2
+    dirpath: logs/study/exchange_grid/2026-12-21_18-25-15/seed2-2
 paths:
-  root_dir: /work/main
-  data_dir: /work/main/data
-  log_dir: /work/main/logs
-  output_dir: /work/main/logs/study/exchange_grid/2026-12-21_18-25-15/seed2-2
+  root_dir: .
+  data_dir: data
+  log_dir: logs
+  output_dir: logs/study/exchange_grid/2026-12-21_18-25-15/seed2-2

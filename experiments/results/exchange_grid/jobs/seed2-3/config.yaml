@@ -39,7 +39,7 @@ data:
     png_compression: 3
     workers: 2
   _target_: fusionvo.data.KittiOdometryDataModule
-  root: /work/main/data/synthetic_96x320
+  root: data/synthetic_96x320
   height: 64
   width: 192
   batch_size: 6
@@ -128,7 +128,7 @@ model:
   detach_pose_disp: false
   pose_lr_scale: 3
   exchange_lr_scale: 50
-  depth_init: /work/main/data/depth_start/cd4e8c6e21d63e779807/depth_start_160fc7a9fcd0.ckpt
+  depth_init: data/depth_start/cd4e8c6e21d63e779807/depth_start_160fc7a9fcd0.ckpt
   depth_frozen_steps: 200
   compile: false
   channels_last: true
@@ -139,7 +139,7 @@ model:
   alignment: 7dof
 trainer:
   _target_: lightning.pytorch.Trainer
-  default_root_dir: /work/main/logs/study/fusion_study/2026-12-20_10-22-02/seed2-5
+  default_root_dir: logs/study/fusion_study/2026-12-20_10-22-02/seed2-5
   accelerator: cpu
   devices: 1
   num_nodes: 1
@@ -162,14 +162,14 @@ trainer:
 logger:
   csv:
     _target_: lightning.pytorch.loggers.CSVLogger
-    save_dir: /work/main/logs/study/fusion_study/2026-12-20_10-22-02/seed2-5
+    save_dir: logs/study/fusion_study/2026-12-20_10-22-02/seed2-5
     name: csv
     version: ''
     flush_logs_every_n_steps: 50
 callbacks:
   model_checkpoint:
     _target_: lightning.pytorch.callbacks.ModelCheckpoint
-    dirpath: /work/main/logs/study/fusion_study/2026-12-20_10-22-02/seed2-5/checkpoints
+    dirpath: logs/study/fusion_study/2026-12-20_10-22-02/seed2-5/checkpoints
     filename: best
     monitor: val/rpe_rot_avg
     mode: min
@@ -181,7 +181,7 @@ callbacks:
     save_weights_only: true
   last_checkpoint:
     _target_: fusionvo.callbacks.LastCheckpoint
-    dirpath: /work/main/logs/study/fusion_study/2026-12-20_10-22-02/seed2-5/checkpoints
+    dirpath: logs/study/fusion_study/2026-12-20_10-22-02/seed2-5/checkpoints
     every_n_train_steps: 140
   rng_state:
     _target_: fusionvo.callbacks.RNGStateCallback
@@ -203,9 +203,9 @@ callbacks:
     num_images: 2
   run_outputs:
     _target_: fusionvo.callbacks.RunOutputs
-    dirpath: /work/main/logs/study/fusion_study/2026-12-20_10-22-02/seed2-5
+    dirpath: logs/study/fusion_study/2026-12-20_10-22-02/seed2-5
 paths:
-  root_dir: /work/main
-  data_dir: /work/main/data
-  log_dir: /work/main/logs
-  output_dir: /work/main/logs/study/fusion_study/2026-12-20_10-22-02/seed2-5
+  root_dir: .
+  data_dir: data
+  log_dir: logs
+  output_dir: logs/study/fusion_study/2026-12-20_10-22-02/seed2-5

@@ -39,7 +39,7 @@ data:
     png_compression: 3
     workers: 2
   _target_: fusionvo.data.KittiOdometryDataModule
-  root: /work/main/data/synthetic_96x320
+  root: data/synthetic_96x320
   height: 64
   width: 192
   batch_size: 6
@@ -124,8 +124,8 @@ model:
   detach_pose_disp: false
   pose_lr_scale: 3
   exchange_lr_scale: 50
-  depth_init: /work/main/data/depth_start/cd4e8c6e21d63e779807/depth_start_160fc7a9fcd0.ckpt
-  pose_init: /work/main/data/depth_start/cd4e8c6e21d63e779807/depth_start_160fc7a9fcd0.ckpt
+  depth_init: data/depth_start/cd4e8c6e21d63e779807/depth_start_160fc7a9fcd0.ckpt
+  pose_init: data/depth_start/cd4e8c6e21d63e779807/depth_start_160fc7a9fcd0.ckpt
   depth_frozen_steps: 200
   compile: false
   channels_last: true
@@ -136,7 +136,7 @@ model:
   alignment: 7dof
 trainer:
   _target_: lightning.pytorch.Trainer
-  default_root_dir: /work/main/logs/study/pose_start_per_pair/2026-12-21_20-41-51/seed2-4
+  default_root_dir: logs/study/pose_start_per_pair/2026-12-21_20-41-51/seed2-4
   accelerator: cpu
   devices: 1
   num_nodes: 1
@@ -159,14 +159,14 @@ trainer:
 logger:
   csv:
     _target_: lightning.pytorch.loggers.CSVLogger
-    save_dir: /work/main/logs/study/pose_start_per_pair/2026-12-21_20-41-51/seed2-4
+    save_dir: logs/study/pose_start_per_pair/2026-12-21_20-41-51/seed2-4
     name: csv
     version: ''
     flush_logs_every_n_steps: 50
 callbacks:
   model_checkpoint:
     _target_: lightning.pytorch.callbacks.ModelCheckpoint
-    dirpath: /work/main/logs/study/pose_start_per_pair/2026-12-21_20-41-51/seed2-4/checkpoints
+    dirpath: logs/study/pose_start_per_pair/2026-12-21_20-41-51/seed2-4/checkpoints
     filename: best
     monitor: val/rpe_rot_avg
     mode: min
@@ -178,7 +178,7 @@ callbacks:
     save_weights_only: true
   last_checkpoint:
     _target_: fusionvo.callbacks.LastCheckpoint
-    dirpath: /work/main/logs/study/pose_start_per_pair/2026-12-21_20-41-51/seed2-4/checkpoints
+    dirpath: logs/study/pose_start_per_pair/2026-12-21_20-41-51/seed2-4/checkpoints
     every_n_train_steps: 140
   rng_state:
     _target_: fusionvo.callbacks.RNGStateCallback
@@ -200,9 +200,9 @@ callbacks:
     num_images: 2
   run_outputs:
     _target_: fusionvo.callbacks.RunOutputs
-    dirpath: /work/main/logs/study/pose_start_per_pair/2026-12-21_20-41-51/seed2-4
+    dirpath: logs/study/pose_start_per_pair/2026-12-21_20-41-51/seed2-4
 paths:
-  root_dir: /work/main
-  data_dir: /work/main/data
-  log_dir: /work/main/logs
-  output_dir: /work/main/logs/study/pose_start_per_pair/2026-12-21_20-41-51/seed2-4
+  root_dir: .
+  data_dir: data
+  log_dir: logs
+  output_dir: logs/study/pose_start_per_pair/2026-12-21_20-41-51/seed2-4

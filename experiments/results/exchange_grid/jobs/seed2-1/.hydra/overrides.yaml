@@ -5,5 +5,5 @@
 - skip_failed=True
 - fusion.pose_net.threshold=0.05
 - fusion.lambda_reg=0.001
-- model.depth_init=/work/main/data/depth_start/cd4e8c6e21d63e779807/depth_start_160fc7a9fcd0.ckpt
+- model.depth_init=data/depth_start/cd4e8c6e21d63e779807/depth_start_160fc7a9fcd0.ckpt
 - model.depth_frozen_steps=200

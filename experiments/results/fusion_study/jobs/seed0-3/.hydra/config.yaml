@@ -114,7 +114,7 @@ model:
   detach_pose_disp: false
   pose_lr_scale: 3
   exchange_lr_scale: 50
-  depth_init: /work/study_wt/data/depth_start/cd4e8c6e21d63e779807/depth_start_866966fc4a53.ckpt
+  depth_init: data/depth_start/cd4e8c6e21d63e779807/depth_start_866966fc4a53.ckpt
   depth_frozen_steps: 200
   compile: false
   channels_last: true

@@ -2,7 +2,7 @@ hydra:
   run:
     dir: ${paths.log_dir}/${task_name}/runs/${now:%Y-%m-%d}_${now:%H-%M-%S}
   sweep:
-    dir: /work/study_wt/logs/study/fusion_study/2026-12-16_15-14-44
+    dir: logs/study/fusion_study/2026-12-16_15-14-44
     subdir: seed0-${hydra.job.num}
   launcher:
     _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
@@ -116,7 +116,7 @@ hydra:
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.sweep.dir=/work/study_wt/logs/study/fusion_study/2026-12-16_15-14-44
+    - hydra.sweep.dir=logs/study/fusion_study/2026-12-16_15-14-44
     - hydra.sweep.subdir=seed0-${hydra.job.num}
     task:
     - variant=mlf_gt_depth
@@ -124,12 +124,12 @@ hydra:
     - seed=0
     - skip_completed=True
     - skip_failed=True
-    - model.depth_init=/work/study_wt/data/depth_start/cd4e8c6e21d63e779807/depth_start_866966fc4a53.ckpt
+    - model.depth_init=data/depth_start/cd4e8c6e21d63e779807/depth_start_866966fc4a53.ckpt
     - model.depth_frozen_steps=200
   job:
     name: train
     chdir: false
-    override_dirname: experiment=fusion_study,model.depth_frozen_steps=200,model.depth_init=/work/study_wt/data/depth_start/cd4e8c6e21d63e779807/depth_start_866966fc4a53.ckpt,seed=0,skip_completed=True,skip_failed=True,variant=mlf_gt_depth
+    override_dirname: experiment=fusion_study,model.depth_frozen_steps=200,model.depth_init=data/depth_start/cd4e8c6e21d63e779807/depth_start_866966fc4a53.ckpt,seed=0,skip_completed=True,skip_failed=True,variant=mlf_gt_depth
     id: '7'
     num: 7
     config_name: train
@@ -143,18 +143,18 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/study_wt
+    cwd: .
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/study_wt/conf
+    - path: conf
       schema: file
       provider: main
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/study_wt/logs/study/fusion_study/2026-12-16_15-14-44/seed0-7
+    output_dir: logs/study/fusion_study/2026-12-16_15-14-44/seed0-7
     choices:
       hparams_search: null
       experiment: fusion_study

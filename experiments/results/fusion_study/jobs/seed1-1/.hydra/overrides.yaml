@@ -3,5 +3,5 @@
 - seed=1
 - skip_completed=True
 - skip_failed=True
-- model.depth_init=/work/study_wt/data/depth_start/cd4e8c6e21d63e779807/depth_start_866966fc4a53.ckpt
+- model.depth_init=data/depth_start/cd4e8c6e21d63e779807/depth_start_866966fc4a53.ckpt
 - model.depth_frozen_steps=200

@@ -2,7 +2,7 @@ hydra:
   run:
     dir: ${paths.log_dir}/${task_name}/runs/${now:%Y-%m-%d}_${now:%H-%M-%S}
   sweep:
-    dir: /work/main/logs/study/fusion_study/2026-12-20_10-22-02
+    dir: logs/study/fusion_study/2026-12-20_10-22-02
     subdir: seed2-${hydra.job.num}
   launcher:
     _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
@@ -116,7 +116,7 @@ hydra:
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.sweep.dir=/work/main/logs/study/fusion_study/2026-12-20_10-22-02
+    - hydra.sweep.dir=logs/study/fusion_study/2026-12-20_10-22-02
     - hydra.sweep.subdir=seed2-${hydra.job.num}
     task:
     - variant=early_gt_depth
@@ -124,12 +124,12 @@ hydra:
     - seed=2
     - skip_completed=True
     - skip_failed=True
-    - model.depth_init=/work/main/data/depth_start/cd4e8c6e21d63e779807/depth_start_160fc7a9fcd0.ckpt
+    - model.depth_init=data/depth_start/cd4e8c6e21d63e779807/depth_start_160fc7a9fcd0.ckpt
     - model.depth_frozen_steps=200
   job:
     name: train
     chdir: false
-    override_dirname: experiment=fusion_study,model.depth_frozen_steps=200,model.depth_init=/work/main/data/depth_start/cd4e8c6e21d63e779807/depth_start_160fc7a9fcd0.ckpt,seed=2,skip_completed=True,skip_failed=True,variant=early_gt_depth
+    override_dirname: experiment=fusion_study,model.depth_frozen_steps=200,model.depth_init=data/depth_start/cd4e8c6e21d63e779807/depth_start_160fc7a9fcd0.ckpt,seed=2,skip_completed=True,skip_failed=True,variant=early_gt_depth
     id: '8'
     num: 8
     config_name: train
@@ -143,18 +143,18 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/main
+    cwd: .
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/main/conf
+    - path: conf
       schema: file
       provider: main
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/main/logs/study/fusion_study/2026-12-20_10-22-02/seed2-8
+    output_dir: logs/study/fusion_study/2026-12-20_10-22-02/seed2-8
     choices:
       hparams_search: null
       experiment: fusion_study

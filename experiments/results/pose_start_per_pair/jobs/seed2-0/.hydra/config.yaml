@@ -114,8 +114,8 @@ model:
   detach_pose_disp: false
   pose_lr_scale: 3
   exchange_lr_scale: 50
-  depth_init: /work/main/data/depth_start/cd4e8c6e21d63e779807/depth_start_160fc7a9fcd0.ckpt
-  pose_init: /work/main/data/depth_start/cd4e8c6e21d63e779807/depth_start_160fc7a9fcd0.ckpt
+  depth_init: data/depth_start/cd4e8c6e21d63e779807/depth_start_160fc7a9fcd0.ckpt
+  pose_init: data/depth_start/cd4e8c6e21d63e779807/depth_start_160fc7a9fcd0.ckpt
   depth_frozen_steps: 200
   compile: false
   channels_last: true

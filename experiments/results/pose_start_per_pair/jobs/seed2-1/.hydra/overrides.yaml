@@ -4,6 +4,6 @@
 - skip_completed=True
 - skip_failed=True
 - fusion.pose_net.normalize_rgb=per_pair
-- model.depth_init=/work/main/data/depth_start/cd4e8c6e21d63e779807/depth_start_160fc7a9fcd0.ckpt
+- model.depth_init=data/depth_start/cd4e8c6e21d63e779807/depth_start_160fc7a9fcd0.ckpt
 - model.depth_frozen_steps=200
-- model.pose_init=/work/main/data/depth_start/cd4e8c6e21d63e779807/depth_start_160fc7a9fcd0.ckpt
+- model.pose_init=data/depth_start/cd4e8c6e21d63e779807/depth_start_160fc7a9fcd0.ckpt

@@ -1,0 +1,43 @@
+# The fusion study (the paper's Table I on the synthetic set): nine rows trained from one shared start.
+# Every key is part of what the study means; study.json records them all.
+#   python -m fusionvo.study study.seeds=[0,1,2]
+
+# Results in experiments/results/<name>/ (report, study.json, jobs/); sweeps in logs/study/<name>/.
+name: fusion_study
+# What every job runs: python -m fusionvo.train -m experiment=<experiment> variant=<row> seed=<seed>.
+experiment: fusion_study
+# joint: every job trains its depth net (from the start) together with its pose net. A controlled
+# design, one frozen depth net shared by every row, is reserved and refused until it exists.
+design: joint
+# The commit whose code and configs train every job (a git worktree under logs/study/worktrees/<sha>),
+# so a study spread over several checkouts trains one code; null: this checkout as it is.
+commit: null
+
+start:
+  # true: every job starts its depth net from the shared start (model.depth_init); false: fresh nets.
+  use: true
+  # Trained once and cached under data/depth_start/<fingerprint>/ while its config and data are unchanged.
+  experiment: depth_pretrain
+  # A checkpoint file to start from instead of the cached pretraining (relative to the checkout).
+  checkpoint: null
+
+# From the start, the depth net is held for this many first steps: the untrained pose net's first poses
+# otherwise undo it (mlf: test abs_rel 0.279 without, 0.205 with; experiments/results/depth_start_cpu.md).
+depth_frozen_steps: 200
+# none: fresh pose nets; start: every pose net's trunks from the start's rgb pose net (model.pose_init).
+pose_init: none
+
+# The report's rows, one conf/variant/ option each: the paper's six, mlf without channel exchange,
+# and two oracle rows fed the true depth.
+rows: [rgb, depth, early, late, middle, mlf, mlf_exchange_none, mlf_gt_depth, early_gt_depth]
+# One multirun per seed (jobs seed<S>-<n>): a study stopped part-way holds whole seeds.
+seeds: [0]
+# More fusionvo.train overrides for every job and for the start (not the row or sweep ones);
+# `python -m fusionvo.study -- KEY=VALUE ...` appends to them.
+overrides: []
+
+test:
+  # What every job is tested on: test_split, the test sequences of the data it trains on.
+  protocol: test_split
+  # A held-out test data config (a conf/data option) for a later protocol; null: the training data's own.
+  data: null

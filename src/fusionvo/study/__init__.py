@@ -1,0 +1,34 @@
+"""The fusion study as part of the package: ``python -m fusionvo.study`` (``conf/study.yaml``).
+
+``conf/study/<name>.yaml`` holds what gives a study its meaning (experiment, shared start, frozen depth
+steps, pose start rule, rows, seeds, overrides, results name, commit); the modules:
+
+- :mod:`fusionvo.study.spec`: the study config (:class:`Study`, :class:`Options`) and its job list;
+- :mod:`fusionvo.study.start`: the shared start, trained once and cached by fingerprint;
+- :mod:`fusionvo.study.checkout`: the code that trains it (this checkout, or a worktree of ``study.commit``);
+- :mod:`fusionvo.study.records`: job records copied to and from ``experiments/results/<name>/jobs/``;
+- :mod:`fusionvo.study.runner`: start, multiruns, report, publish.
+"""
+
+from fusionvo.study.spec import Job, Options, Study, compose_job, jobs, load_study, multirun_command
+from fusionvo.study.start import (
+    CHECKPOINT_NAME,
+    FINGERPRINT_SECTIONS,
+    PRETRAIN_EXPERIMENT,
+    RECORD_NAME,
+    cached_depth_start,
+    compose_pretrain_config,
+    depth_start_fingerprint,
+    depth_weights_digest,
+    ensure_depth_start,
+    named_by_weights,
+    run_pretrain,
+    start_identity,
+)
+
+__all__ = [
+    "CHECKPOINT_NAME", "FINGERPRINT_SECTIONS", "PRETRAIN_EXPERIMENT", "RECORD_NAME", "Job", "Options", "Study",
+    "cached_depth_start", "compose_job", "compose_pretrain_config", "depth_start_fingerprint",
+    "depth_weights_digest", "ensure_depth_start", "jobs", "load_study", "multirun_command", "named_by_weights",
+    "run_pretrain", "start_identity",
+]

@@ -1,0 +1,123 @@
+"""A study's job records: what of a finished job travels with the repository, and how it comes back.
+
+While a study runs (and when it ends), every finished job's record (metrics.json, its configs,
+trajectories; no checkpoints) is copied to ``experiments/results/<name>/jobs/<job>/``, which is committed
+with the report. A resume on another checkout or machine copies those records back into a sweep folder
+first (``skip_completed`` then keeps each one whose config hash is the same), so a study spread over
+several runs or machines only trains what none of them finished. A record folder is copied to a hidden sibling
+first and renamed into place: a reader finds the old record whole or the new one, never half of either.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+# Enough for the report and for a resume elsewhere (the config hash re-roots paths below the checkout).
+JOB_RECORD_FILES = ("metrics.json", "config.yaml", ".hydra/config.yaml", ".hydra/overrides.yaml", ".hydra/hydra.yaml")
+JOB_RECORD_DIRS = ("trajectories",)
+
+
+def is_finished(job: Path) -> bool:
+    """Whether ``job`` holds a complete metrics.json of a finished job (status ok or failed)."""
+    try:
+        return json.loads((job / "metrics.json").read_text()).get("status") in ("ok", "failed")
+    except (OSError, json.JSONDecodeError, AttributeError):
+        return False
+
+
+def finished_jobs(folder: Path) -> list[Path]:
+    """The job folders of ``folder`` with a complete metrics.json, by name (hidden folders left out)."""
+    if not folder.is_dir():
+        return []
+    return sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith(".") and is_finished(p))
+
+
+def latest_sweep(sweeps: Path) -> Path | None:
+    """The newest ``<sweeps>/<date_time>`` folder (None when there is none)."""
+    folders = sorted(p for p in sweeps.iterdir() if p.is_dir() and not p.name.startswith(".")) \
+        if sweeps.is_dir() else []
+    return folders[-1] if folders else None
+
+
+def replace_folder(target: Path, fill: Any) -> Path:
+    """Make ``target`` anew: ``fill(tmp)`` fills a hidden sibling folder, which is then renamed onto it.
+
+    An older ``target`` is moved aside first and removed after the rename; on an error the temporary
+    folder goes and ``target`` stays as it was.
+    """
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
+    old = None
+    try:
+        fill(tmp)
+        if target.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".old", dir=target.parent))
+            os.replace(target, old / target.name)
+        os.replace(tmp, target)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if old is not None and not target.exists() and (old / target.name).exists():
+            os.replace(old / target.name, target)  # put the older record back
+        raise
+    finally:
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    return target
+
+
+def _copy_record(job: Path, into: Path) -> None:
+    for name in JOB_RECORD_FILES:
+        if (job / name).is_file():
+            (into / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(job / name, into / name)
+    for name in JOB_RECORD_DIRS:
+        if (job / name).is_dir():
+            shutil.copytree(job / name, into / name)
+
+
+def archive_jobs(sweep_dir: Path, jobs_dir: Path) -> list[str]:
+    """Copy the record of every finished job of ``sweep_dir`` not yet (or differently) in ``jobs_dir``.
+
+    Returns:
+        The names of the jobs copied now.
+    """
+    copied = []
+    for job in finished_jobs(sweep_dir):
+        target = jobs_dir / job.name
+        if (target / "metrics.json").is_file() and \
+                (target / "metrics.json").read_bytes() == (job / "metrics.json").read_bytes():
+            continue
+        replace_folder(target, lambda tmp, job=job: _copy_record(job, tmp))
+        copied.append(job.name)
+    return copied
+
+
+def restore_jobs(jobs_dir: Path, sweep_dir: Path) -> list[str]:
+    """Copy the archived job records of ``jobs_dir`` into ``sweep_dir`` where it has no finished job of
+    that name (``skip_completed`` then keeps each one whose config is the same).
+
+    Returns:
+        The names of the jobs restored.
+    """
+    restored = []
+    for record in finished_jobs(jobs_dir):
+        target = sweep_dir / record.name
+        if is_finished(target):
+            continue
+        replace_folder(target, lambda tmp, record=record: shutil.copytree(record, tmp, dirs_exist_ok=True))
+        restored.append(record.name)
+    return restored
+
+
+def jobs_starts_and_seeds(sweep_dir: Path) -> tuple[dict | None, list[int]]:
+    """What the finished jobs of ``sweep_dir`` hold (a report-only study): the ``model.depth_init``
+    checkpoints they name (None: fresh depth nets) and their seeds."""
+    records = [json.loads((job / "metrics.json").read_text()) for job in finished_jobs(sweep_dir)]
+    named = sorted({r.get("depth_init") for r in records if r.get("depth_init")})
+    seeds = sorted({r.get("seed") for r in records if isinstance(r.get("seed"), int)})
+    return ({"source": "the jobs' model.depth_init", "checkpoints": named} if named else None), seeds

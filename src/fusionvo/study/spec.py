@@ -1,0 +1,247 @@
+"""What a study is (``conf/study/<name>.yaml``, :class:`Study`) and the jobs it trains (:func:`jobs`).
+
+``conf/study.yaml`` composes one ``study`` option (``study=quick``) with the options of a run of it
+(:class:`Options`: resume, retry_failed, sweep_dir, ...). Every job is ``fusionvo.train`` of
+``experiment=<study.experiment> variant=<row> seed=<seed>``, handed the shared start
+(``model.depth_init``, ``model.depth_frozen_steps``, ``model.pose_init``) and ``study.overrides``;
+the keys the study sets itself are refused among those overrides, so study.json says what ran.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf, open_dict
+
+from fusionvo.utils.cli import CONF_DIR
+
+DESIGNS = ("joint",)  # "controlled" (one frozen depth net for every row) is reserved
+POSE_INITS = ("none", "start")
+TEST_PROTOCOLS = ("test_split",)
+#: Override keys the study sets from its own keys: given among ``study.overrides`` they are refused.
+STUDY_SET_KEYS = {
+    "experiment": "study.experiment", "variant": "study.rows", "seed": "study.seeds",
+    "model.depth_init": "study.start", "model.depth_frozen_steps": "study.depth_frozen_steps",
+    "model.pose_init": "study.pose_init", "hydra.sweep.dir": "sweep_dir", "hydra.sweep.subdir": "the job names",
+    "skip_completed": "resume", "skip_failed": "retry_failed", "resume_interrupted": "resume",
+}
+#: Overrides that pick or tune a row: the shared start is the depth net with the RGB pose net whatever
+#: the rows, so these (and every sweep) never reach it.
+ROW_KEYS = ("variant", "fusion", "experiment_name", "hydra", "model.pose_init")
+
+
+@dataclass(frozen=True)
+class Study:
+    """The validated ``study`` node: the keys of ``conf/study/default.yaml``, ``start.*`` flattened."""
+
+    name: str
+    experiment: str
+    design: str
+    commit: str | None
+    start_use: bool
+    start_experiment: str
+    start_checkpoint: str | None
+    depth_frozen_steps: int
+    pose_init: str
+    rows: tuple[str, ...]
+    seeds: tuple[int, ...]
+    overrides: tuple[str, ...]
+    test_protocol: str
+    test_data: str | None
+
+    @classmethod
+    def from_config(cls, node: DictConfig, extra: Sequence[str] = ()) -> Study:
+        """Read and check ``node``; ``extra`` train overrides are appended to ``overrides``.
+
+        Raises:
+            ValueError: one line naming the key, its value and what is expected.
+        """
+        node = node.copy()
+        given = node.get("overrides")
+        overrides = [*(OmegaConf.to_container(given, resolve=False) if given is not None else []), *extra]
+        with open_dict(node):
+            node.pop("overrides", None)  # train overrides keep their ${...} for fusionvo.train to resolve
+        raw: dict[str, Any] = OmegaConf.to_container(node, resolve=True)
+        start, test = raw.get("start") or {}, raw.get("test") or {}
+        seeds = raw.get("seeds")
+        if isinstance(seeds, int):
+            seeds = [seeds]
+        study = cls(
+            name=str(raw.get("name") or ""), experiment=str(raw.get("experiment") or ""),
+            design=str(raw.get("design")), commit=None if raw.get("commit") is None else str(raw["commit"]),
+            start_use=bool(start.get("use", True)), start_experiment=str(start.get("experiment") or ""),
+            start_checkpoint=start.get("checkpoint"), depth_frozen_steps=raw.get("depth_frozen_steps"),
+            pose_init=str(raw.get("pose_init") or "none"), rows=tuple(raw.get("rows") or ()),
+            seeds=tuple(seeds or ()), overrides=tuple(str(o) for o in overrides),
+            test_protocol=str(test.get("protocol")), test_data=test.get("data"),
+        )
+        study.check()
+        return study
+
+    def check(self) -> None:
+        """Raise ValueError naming the first key without a value the runner can train."""
+        if not self.name or "/" in self.name:
+            raise ValueError(f"study.name={self.name!r}: expected a folder name")
+        if self.design not in DESIGNS:
+            raise ValueError(f"study.design={self.design}: not available; today's design is joint "
+                             f"(every job trains its depth net with its pose net)")
+        if self.pose_init not in POSE_INITS:
+            raise ValueError(f"study.pose_init={self.pose_init}: expected one of {', '.join(POSE_INITS)}")
+        if self.pose_init == "start" and not self.start_use:
+            raise ValueError("study.pose_init=start starts the pose nets from the shared start: "
+                             "not with study.start.use=false")
+        if not isinstance(self.depth_frozen_steps, int) or self.depth_frozen_steps < 0:
+            raise ValueError(f"study.depth_frozen_steps={self.depth_frozen_steps!r}: expected an integer >= 0")
+        if not self.rows or not all(isinstance(r, str) and r for r in self.rows):
+            raise ValueError(f"study.rows={list(self.rows)}: expected a list of conf/variant/ options")
+        if not self.seeds or not all(isinstance(s, int) and not isinstance(s, bool) for s in self.seeds):
+            raise ValueError(f"study.seeds={list(self.seeds)}: expected a list of integers, e.g. [0,1,2]")
+        if self.test_protocol not in TEST_PROTOCOLS or self.test_data is not None:
+            raise ValueError(f"study.test: protocol={self.test_protocol}, data={self.test_data}: "
+                             f"today's protocol is test_split with data null (the training data's test split)")
+        for text, (key, _) in zip(self.overrides, parsed_overrides(self.overrides)):
+            owner = next((v for k, v in STUDY_SET_KEYS.items() if key == k or key.startswith(f"{k}.")), None)
+            if owner is not None:
+                raise ValueError(f"study.overrides: {text!r}: the study sets {key} itself; give it as {owner}")
+
+    def as_config(self) -> dict[str, Any]:
+        """The study in the shape of its YAML (study.json records it)."""
+        flat = asdict(self)
+        start = {"use": flat.pop("start_use"), "experiment": flat.pop("start_experiment"),
+                 "checkpoint": flat.pop("start_checkpoint")}
+        test = {"protocol": flat.pop("test_protocol"), "data": flat.pop("test_data")}
+        return {**{k: list(v) if isinstance(v, tuple) else v for k, v in flat.items()}, "start": start, "test": test}
+
+
+@dataclass(frozen=True)
+class Options:
+    """How one run of a study goes: the top-level keys of ``conf/study.yaml``."""
+
+    resume: bool = False
+    retry_failed: bool = False
+    sweep_dir: str | None = None
+    results_dir: str | None = None
+    report_only: bool = False
+    archive_only: bool = False
+    dry_run: bool = False
+    root_dir: str | None = None
+
+    @classmethod
+    def from_config(cls, cfg: DictConfig) -> Options:
+        return cls(**{f.name: cfg.get(f.name, f.default) for f in fields(cls)})
+
+
+def compose_study(overrides: Sequence[str] = (), conf_dir: str | Path | None = None) -> tuple[DictConfig, str]:
+    """``conf/study.yaml`` with Hydra-style ``overrides``; also the ``study`` option it picked."""
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(conf_dir or CONF_DIR), version_base="1.3"):
+        cfg = compose("study", overrides=list(overrides), return_hydra_config=True)
+    choice = str(cfg.hydra.runtime.choices.get("study"))
+    with open_dict(cfg):
+        del cfg["hydra"]
+    return cfg, choice
+
+
+def load_study(overrides: Sequence[str] = (), extra: Sequence[str] = (),
+               conf_dir: str | Path | None = None) -> tuple[Study, Options, str]:
+    """:class:`Study` and :class:`Options` of ``overrides``, ``extra`` appended to ``study.overrides``."""
+    cfg, choice = compose_study(overrides, conf_dir)
+    return Study.from_config(cfg.study, extra), Options.from_config(cfg), choice
+
+
+def parsed_overrides(texts: Sequence[str]) -> list[tuple[str, Any]]:
+    """``(key, Hydra Override)`` of each override, the key without its ``+``/``~`` prefix.
+
+    Raises:
+        ValueError: an override Hydra cannot parse, named.
+    """
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import HydraException
+
+    parser = OverridesParser.create()
+    parsed = []
+    for text in texts:
+        try:
+            override = parser.parse_override(text)
+        except HydraException as err:
+            raise ValueError(f"study.overrides: {text!r}: {str(err).splitlines()[0]}") from None
+        parsed.append((override.key_or_group.removeprefix("+").removeprefix("~"), override))
+    return parsed
+
+
+def depth_start_overrides(overrides: Sequence[str]) -> tuple[list[str], list[str]]:
+    """Split the study's overrides into those the shared start takes and those it leaves out.
+
+    Left out: the row keys (:data:`ROW_KEYS` and below) and every sweep (``a=1,2``, ``range(...)``):
+    one start is shared by all jobs of a sweep, so it is trained from the unswept config.
+    """
+    kept, left_out = [], []
+    for text, (key, override) in zip(overrides, parsed_overrides(overrides)):
+        row_key = any(key == root or key.startswith(f"{root}.") or key.startswith(f"{root}/") for root in ROW_KEYS)
+        (left_out if row_key or override.is_sweep_override() else kept).append(text)
+    return kept, left_out
+
+
+@dataclass(frozen=True)
+class Job:
+    """One job of a study: row, seed, its name in the sweep, and the overrides its config is made of."""
+
+    row: str
+    seed: int
+    name: str
+    overrides: tuple[str, ...]
+
+
+def job_overrides(study: Study, seed: int, start: str | Path | None, retry_failed: bool = False) -> list[str]:
+    """The overrides every job of ``seed`` gets besides its row; ``start``: the start's checkpoint (None:
+    fresh depth nets). ``study.overrides`` come last."""
+    started = [f"model.depth_init={start}", f"model.depth_frozen_steps={study.depth_frozen_steps}"] \
+        if start is not None else []
+    return [
+        f"experiment={study.experiment}", f"seed={seed}", "skip_completed=true",
+        f"skip_failed={'false' if retry_failed else 'true'}", "resume_interrupted=true", *started,
+        *([f"model.pose_init={start}"] if study.pose_init == "start" and start is not None else []),
+        *study.overrides,
+    ]
+
+
+def jobs(study: Study, start: str | Path | None, retry_failed: bool = False) -> list[Job]:
+    """Every job of the study, seed by seed, rows in order (Hydra's job numbers within a seed)."""
+    return [Job(row, seed, f"seed{seed}-{num}", (f"variant={row}", *job_overrides(study, seed, start, retry_failed)))
+            for seed in study.seeds for num, row in enumerate(study.rows)]
+
+
+def multirun_command(study: Study, seed: int, sweep_dir: Path, start: str | Path | None,
+                     retry_failed: bool = False, python: str = "python") -> list[str]:
+    """The ``fusionvo.train`` multirun of one seed: every row, jobs ``seed<S>-<n>`` in ``sweep_dir``.
+
+    One multirun per seed: a study stopped part-way has every row of its first seeds rather than
+    every seed of its first rows.
+    """
+    return [python, "-m", "fusionvo.train", "-m", f"hydra.sweep.dir={sweep_dir}",
+            f"hydra.sweep.subdir=seed{seed}-${{hydra.job.num}}", f"variant={','.join(study.rows)}",
+            *job_overrides(study, seed, start, retry_failed)]
+
+
+def compose_job(job: Job, conf_dir: str | Path | None = None, root_dir: str | Path | None = None) -> DictConfig:
+    """The train config of ``job`` from ``conf_dir`` (default this package's), without training:
+    ``paths.root_dir`` is ``root_dir`` (default the current directory), ``paths.output_dir`` its job folder."""
+    from hydra import compose, initialize_config_dir
+
+    root = Path(root_dir) if root_dir is not None else Path.cwd()
+    with initialize_config_dir(config_dir=str(conf_dir or CONF_DIR), version_base="1.3"):
+        return compose("train", overrides=[*job.overrides, f"paths.root_dir={root}",
+                                           f"paths.output_dir={root / 'logs' / 'study' / job.name}"])
+
+
+def check_rows(study: Study, conf_dir: str | Path | None = None) -> None:
+    """Raise ValueError for a row that is no ``conf/variant/`` option of ``conf_dir``."""
+    folder = Path(conf_dir or CONF_DIR) / "variant"
+    options = sorted(p.stem for p in folder.glob("*.yaml"))
+    for row in study.rows:
+        if row not in options:
+            raise ValueError(f"study.rows: {row!r} is no conf/variant/ option: choose from {', '.join(options)}")

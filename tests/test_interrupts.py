@@ -1,0 +1,184 @@
+"""A run stopped by Ctrl-C or SIGTERM, or killed while writing last.ckpt, goes on with the same weights.
+
+The stop itself (:func:`fusionvo.callbacks.stop_on_signal`) on a toy Lightning module; then tiny real
+fits of ``fusionvo.train`` (rgb, 4 steps, last.ckpt every 2, weight EMA on) against one unbroken run: a
+resume whose last.ckpt is truncated goes on from last.prev.ckpt, and one real training process stopped
+by SIGTERM (sent to its process group, DataLoader worker included) prints one line, exits with 143 and
+leaves a last.ckpt that resumes.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import lightning.pytorch as pl
+import pytest
+import torch
+from torch import nn
+from torch.utils.data import DataLoader, TensorDataset
+
+from conftest import compose_train, tiny_train_overrides
+from fusionvo.callbacks import LastCheckpoint, TrainingInterrupted, stop_on_signal
+from fusionvo.checkpoint import read_checkpoint
+
+pytestmark = pytest.mark.filterwarnings("ignore:.*(treespec|dataloader is not resumable|exists and is not empty)")
+
+
+class Toy(pl.LightningModule):
+    def __init__(self) -> None:
+        super().__init__()
+        self.layer = nn.Linear(2, 1)
+
+    def training_step(self, batch, batch_idx):
+        return self.layer(batch[0]).pow(2).mean()
+
+    def configure_optimizers(self):
+        return torch.optim.SGD(self.parameters(), lr=0.1)
+
+
+class SendAt(pl.Callback):
+    """Sends this process ``signum`` during the given training batch (or when the fit starts: -1)."""
+
+    def __init__(self, batch: int, signum: int = signal.SIGINT, times: int = 1) -> None:
+        self.batch, self.signum, self.times = batch, signum, times
+
+    def _send(self) -> None:
+        for _ in range(self.times):
+            os.kill(os.getpid(), self.signum)
+
+    def on_fit_start(self, trainer, pl_module) -> None:
+        if self.batch < 0:
+            self._send()
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx) -> None:
+        if batch_idx == self.batch:
+            self._send()
+
+
+def toy_stop(tmp_path: Path, sender: SendAt) -> TrainingInterrupted:
+    trainer = pl.Trainer(max_steps=20, callbacks=[sender, LastCheckpoint(str(tmp_path), every_n_train_steps=3)],
+                         logger=False, enable_progress_bar=False, enable_model_summary=False, accelerator="cpu",
+                         default_root_dir=tmp_path)
+    handlers = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    with pytest.raises(TrainingInterrupted) as caught, stop_on_signal(trainer):
+        trainer.fit(Toy(), DataLoader(TensorDataset(torch.randn(64, 2)), batch_size=2))
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == handlers  # put back
+    assert isinstance(caught.value, SystemExit) and not isinstance(caught.value, Exception)
+    assert caught.value.code == caught.value.exit_code and "\n" not in str(caught.value)
+    return caught.value
+
+
+def test_ctrl_c_stops_at_the_end_of_the_batch_with_a_last_checkpoint_written_there(tmp_path: Path) -> None:
+    stop = toy_stop(tmp_path, SendAt(batch=4))
+    last = tmp_path / "last.ckpt"
+    assert (stop.exit_code, stop.signal_name, stop.step, stop.checkpoint) == (130, "SIGINT", 5, last)
+    assert read_checkpoint(last, expect="state_dict", resume=True)["global_step"] == 5  # the stop, not step 3
+    assert read_checkpoint(tmp_path / "last.prev.ckpt", expect="state_dict", resume=True)["global_step"] == 3
+    assert str(stop) == (f"training stopped by SIGINT at step 5; last.ckpt (step 5) is {last}: resume with "
+                         f"python -m fusionvo.train <the same overrides> ckpt_path={last}, or rerun the same command "
+                         "with resume_interrupted=true")
+
+
+def test_a_second_ctrl_c_stops_at_once_and_the_last_save_is_the_resume_point(tmp_path: Path) -> None:
+    stop = toy_stop(tmp_path, SendAt(batch=4, times=2))
+    assert (stop.exit_code, stop.step) == (130, 4) and f"last.ckpt (step 3) is {tmp_path / 'last.ckpt'}" in str(stop)
+
+
+def test_sigterm_before_the_first_batch_stops_at_once_and_says_a_rerun_starts_afresh(tmp_path: Path) -> None:
+    stop = toy_stop(tmp_path, SendAt(batch=-1, signum=signal.SIGTERM))
+    assert (stop.exit_code, stop.signal_name, stop.step, stop.checkpoint) == (143, "SIGTERM", 0, None)
+    assert "no last.ckpt was written" in str(stop) and "a rerun starts afresh" in str(stop)
+
+
+# --------------------------------------------------------------------------- real training runs
+
+
+def run_overrides(root: Path) -> list[str]:
+    # 3 batches per epoch, 4 steps: last.ckpt at step 2 (mid-epoch 0) and 4, the weight EMA on
+    return [*tiny_train_overrides(root, max_steps=4), "fusion=rgb", "trainer.precision=32-true",
+            "trainer.limit_train_batches=3", "trainer.limit_val_batches=0", "test=false", "model.ema_decay=0.9",
+            "callbacks.image_panels=null", "resume_interrupted=true"]
+
+
+@pytest.fixture(scope="module")
+def unbroken(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The run directory of an uninterrupted fit (in this process)."""
+    from fusionvo.train import train
+
+    run_dir = tmp_path_factory.mktemp("unbroken")
+    train(compose_train(run_overrides(tiny_dataset), run_dir=run_dir))
+    return run_dir
+
+
+def assert_same_training_state(ckpt: Path, reference: Path) -> None:
+    got, want = (read_checkpoint(p, expect="state_dict", resume=True) for p in (ckpt, reference))
+    assert got["global_step"] == want["global_step"] == 4
+    assert got["state_dict"].keys() == want["state_dict"].keys()
+    for key, value in want["state_dict"].items():
+        assert torch.equal(value, got["state_dict"][key]), key
+    for key, value in want["fusionvo_ema"]["average"].items():
+        assert torch.equal(value, got["fusionvo_ema"]["average"][key]), key
+    for a, b in zip(want["optimizer_states"][0]["state"].values(), got["optimizer_states"][0]["state"].values()):
+        assert torch.equal(a["exp_avg"], b["exp_avg"]) and torch.equal(a["exp_avg_sq"], b["exp_avg_sq"])
+
+
+def test_a_truncated_last_checkpoint_resumes_from_the_previous_one_with_the_same_weights(
+        unbroken: Path, tiny_dataset: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    from fusionvo.run_record import interrupted_checkpoint
+    from fusionvo.train import train
+
+    run_dir = tmp_path / "killed_while_saving"
+    (run_dir / "checkpoints").mkdir(parents=True)
+    (run_dir / "config.yaml").write_bytes((unbroken / "config.yaml").read_bytes())
+    previous = run_dir / "checkpoints" / "last.prev.ckpt"
+    os.link(unbroken / "checkpoints" / "last.prev.ckpt", previous)  # never written in place: a link is safe
+    last = run_dir / "checkpoints" / "last.ckpt"
+    last.write_bytes((unbroken / "checkpoints" / "last.ckpt").read_bytes()[:1000])
+    cfg = compose_train(run_overrides(tiny_dataset), run_dir=run_dir)
+    with caplog.at_level("WARNING", logger="fusionvo.train"):
+        resume_from = interrupted_checkpoint(cfg)
+    warnings = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert resume_from == previous and len(warnings) == 1 and f"{last} is truncated" in warnings[0], warnings
+    record = train(cfg, resume_from=resume_from)
+    assert record.resumed_from_step == 2 and record.train_steps == 4
+    assert_same_training_state(last, unbroken / "checkpoints" / "last.ckpt")
+
+
+def test_sigterm_stops_a_training_process_in_one_line_with_exit_code_143_and_a_last_checkpoint_that_resumes(
+        unbroken: Path, tiny_dataset: Path, tmp_path: Path) -> None:
+    from fusionvo.train import train
+
+    run_dir = tmp_path / "stopped"
+    last = run_dir / "checkpoints" / "last.ckpt"
+    out, err = tmp_path / "stdout.txt", tmp_path / "stderr.txt"
+    command = [sys.executable, "-m", "fusionvo.train", *run_overrides(tiny_dataset), "data.num_workers=1",
+               f"hydra.run.dir={run_dir}"]
+    with out.open("w") as stdout, err.open("w") as stderr:
+        proc = subprocess.Popen(command, cwd=tmp_path, stdout=stdout, stderr=stderr, start_new_session=True,
+                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        deadline = time.monotonic() + 240
+        while not last.exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert proc.poll() is None, "the run ended before it could be stopped"
+        os.killpg(proc.pid, signal.SIGTERM)  # as `timeout` or a scheduler does: the DataLoader worker too
+        proc.wait(timeout=120)
+    stderr_text, stdout_text = err.read_text(), out.read_text()
+    assert proc.returncode == 143, stderr_text[-2000:]
+    assert "Traceback" not in stderr_text and "Traceback" not in stdout_text
+    lines = [line for line in stderr_text.splitlines() if "training stopped by" in line]
+    assert len(lines) == 1 and "DataLoader worker" not in stderr_text, stderr_text[-2000:]
+    stopped = re.fullmatch(r"training stopped by SIGTERM at step (\d+); last\.ckpt \(step (\d+)\) is (.+): resume with "
+                           r"python -m fusionvo\.train <the same overrides> ckpt_path=(.+), or rerun the same command "
+                           r"with resume_interrupted=true", lines[0])
+    assert stopped is not None and stopped[1] == stopped[2] and stopped[3] == stopped[4] == str(last), lines[0]
+    assert 2 <= int(stopped[1]) < 4 and read_checkpoint(last, resume=True)["global_step"] == int(stopped[1])
+    assert not (run_dir / "metrics.json").exists()  # no failure record: resume_interrupted goes on from it
+
+    train(compose_train([*run_overrides(tiny_dataset), f"ckpt_path={last}"], run_dir=tmp_path / "resumed"))
+    assert_same_training_state(tmp_path / "resumed" / "checkpoints" / "last.ckpt", unbroken / "checkpoints" / "last.ckpt")
