@@ -2,7 +2,7 @@
 #   make install    .venv with fusionvo[dev], editable, at the versions in constraints.txt
 #   make train      the main job (experiment=synthetic_quick); ARGS= adds Hydra overrides
 #   make test       the whole suite (what CI runs); ARGS= adds pytest options
-#   make test-fast  the unit tests only (-m "not slow": no training runs or subprocesses), under 3 minutes
+#   make test-fast  the unit tests (-m "not slow": no training, subprocesses or multi-net checks), under 3 min
 #   make lint       ruff on src, tests and benchmarks
 #   make bench      the speed and memory benchmarks in benchmarks/
 #   make study      experiments/run_study.py; ARGS= picks the study

@@ -26,9 +26,10 @@ from fusionvo.evaluate import evaluate_predictions
 from fusionvo.metrics import kitti_odometry_metrics
 from fusionvo.trajectory import load_kitti_poses
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "kitti_odometry"
-PRED_DIR = SHARED / "reference_trajectories" / "SC-SfMLearner"
-GT_DIR = SHARED / "poses"
+# the KITTI ground truth and SC-SfMLearner's published trajectories that the tests use too
+KITTI = Path(__file__).resolve().parents[1] / "tests" / "data" / "kitti_odometry"
+PRED_DIR = KITTI / "reference_trajectories" / "SC-SfMLearner"
+GT_DIR = KITTI / "poses"
 SEQS = [f"{i:02d}" for i in range(11)]
 TARGET_S = 0.2
 

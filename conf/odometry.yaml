@@ -22,6 +22,7 @@ data:
   crop: false          # cut the frames' centre to the checkpoint's aspect ratio before resizing
   cache_dir: ${oc.env:FUSIONVO_ROOT,.}/data/folder_cache   # the one fusionvo.train's data=folder uses
 seqs: [9, 10]          # sequences to run (ints or "09" strings)
+allow_import: null     # packages a checkpoint's plug-in pose net may come from (it runs their code), e.g. my_fusion
 out_dir: null          # null: <run_dir>/odometry/<ckpt stem> (or <ckpt dir>/<stem>_odometry)
 batch_size: 8          # frame pairs per pose-net call (the depth net runs once per frame)
 precision: fp32        # fp32 | bf16 (bf16 weights, channels-last: fast on CPUs with AMX)

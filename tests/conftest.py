@@ -33,10 +33,25 @@ TINY_SIZE = (64, 192)
 
 # The fast lane (``make test-fast``: ``-m "not slow"``) leaves out every test marked slow here: whole
 # modules that train or spawn training runs, tests on the training fixtures, tests that start a subprocess,
-# and the non-mlf cases of tests parametrized over the pose nets (their mlf case stays in).
+# the non-mlf cases of tests parametrized over the pose nets (their mlf case stays in) and SLOW_TESTS.
 SLOW_MODULES = frozenset({
     "test_compile", "test_dashboards", "test_ema", "test_gpu_check", "test_odometry", "test_packaging",
     "test_study_resume", "test_study_validity", "test_train",
+})
+# Unit tests that take 5-40 s each on 2 busy cores (several nets at once, bf16 on AVX2, a real fit).
+SLOW_TESTS = frozenset({
+    "test_convert.py::test_checkpoint_round_trip_and_lightning_layout",
+    "test_data.py::test_fit_validate_and_resume_mid_epoch",
+    "test_hardware.py::test_the_config_hash_covers_every_option_but_the_declared_neutral_ones",
+    "test_models.py::test_antisymmetric_pose_negates_when_the_frames_swap",
+    "test_models.py::test_depth_net_bf16_matches_fp32",
+    "test_models.py::test_frozen_copy_gives_the_plain_nets_output",
+    "test_models.py::test_frozen_depth_net_and_two_stream_trunk_match_the_plain_ones",
+    "test_models.py::test_late_fusion_mixes_the_two_streams_by_softmax_alpha",
+    "test_models.py::test_output_scale_and_rotation_are_exposed",
+    "test_models.py::test_per_image_normalisation_gives_a_darkened_image_the_same_depth",
+    "test_models.py::test_per_pair_normalisation_gives_a_darkened_pair_the_same_pose",
+    "test_models.py::test_temporal_order_swaps_the_pair_and_inverts_the_prediction",
 })
 SLOW_FIXTURES = frozenset({"tiny_dataset", "tiny_multirun"})
 SUBPROCESS_CALLS = ("subprocess.", "run_train_cli(")
@@ -68,6 +83,8 @@ def _starts_a_subprocess(item: pytest.Item) -> bool:
 
 def _is_slow(item: pytest.Item, pose_nets: frozenset[str]) -> bool:
     if item.get_closest_marker("slow") or item.path.stem in SLOW_MODULES:
+        return True
+    if f"{item.path.name}::{getattr(item, 'originalname', item.name)}" in SLOW_TESTS:
         return True
     if SLOW_FIXTURES.intersection(getattr(item, "fixturenames", ())):
         return True

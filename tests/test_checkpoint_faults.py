@@ -125,7 +125,8 @@ def test_a_checkpoint_of_another_project_is_not_taken_for_a_fusionvo_one(tmp_pat
         message = one_line_error(call)
         assert str(other) in message and "not a fusionvo checkpoint" in message and "no fusionvo meta" in message
     message = one_line_error(lambda: load_depth_init(nn.Identity(), other))
-    assert message == f"model.depth_init={str(other)!r} has no 'state_dict' entry: not a fusionvo or Lightning checkpoint"
+    assert message == (f"model.depth_init={str(other)!r} has no 'state_dict' entry: "
+                       "not a fusionvo or Lightning checkpoint")
     lightning = tmp_path / "lightning_of_another_project.ckpt"
     torch.save({"state_dict": {"backbone.w": torch.ones(2)}, "epoch": 1, "global_step": 5}, lightning)
     assert "no fusionvo meta" in one_line_error(lambda: load_model_checkpoint(lightning))
@@ -153,7 +154,8 @@ def test_train_refuses_a_broken_ckpt_path_before_building_anything(tmp_path: Pat
 
     truncated = tmp_path / "last.ckpt"
     truncated.write_bytes(fusionvo_checkpoint(tmp_path / "good.ckpt").read_bytes()[:1000])
-    cfg = compose_train([*tiny_train_overrides(tmp_path), "fusion=rgb", f"ckpt_path={truncated}"], run_dir=tmp_path / "run")
+    overrides = [*tiny_train_overrides(tmp_path), "fusion=rgb", f"ckpt_path={truncated}"]
+    cfg = compose_train(overrides, run_dir=tmp_path / "run")
     assert "is truncated" in one_line_error(lambda: train(cfg))
     assert not (tmp_path / "run").exists()
 
@@ -249,25 +251,20 @@ def test_a_text_writer_stopped_mid_write_leaves_the_previous_file_whole(
     assert snapshot(tmp_path) == before  # the previous file whole, nothing beside it
 
 
+@pytest.mark.parametrize("fault", ["kill", "disk full"])
 def test_a_model_checkpoint_stopped_mid_write_leaves_the_previous_one_whole(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+        fault: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """``save_model_checkpoint``: ``convert``'s output, the portable checkpoint."""
     from fusionvo.checkpoint import save_model_checkpoint
-    from fusionvo.models import DepthNet
 
-    depth_net, pose_net = DepthNet(), nn.Linear(2, 2)
+    depth_net, pose_net = nn.Linear(64, 64), nn.Linear(2, 2)
     out = save_model_checkpoint(tmp_path / "model.ckpt", depth_net, pose_net, META)
     before = snapshot(tmp_path)
-    real_save = torch.save
-
-    def half_save(obj, f, *args, **kwargs):
-        real_save(obj, f, *args, **kwargs)
-        Path(f).write_bytes(Path(f).read_bytes()[:5000])
-        raise Killed
-
-    monkeypatch.setattr(torch, "save", half_save)
-    with pytest.raises(Killed):
+    break_text_writes(monkeypatch, Killed() if fault == "kill" else OSError(errno.ENOSPC, "No space left on device"))
+    with pytest.raises(Killed if fault == "kill" else WriteError) as caught:
         save_model_checkpoint(out, depth_net, pose_net, META)
+    if fault == "disk full":
+        assert str(caught.value).startswith(f"{out}: could not be written (No space left on device)")
     assert snapshot(tmp_path) == before
     assert read_checkpoint(out)["fusionvo"]["pose_net"]["name"] == "rgb"
 

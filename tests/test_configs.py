@@ -13,7 +13,7 @@ from conftest import CONF_DIR, TINY_SIZE, compose_train, tiny_train_overrides
 from fusionvo.config_checks import ConfigError, check_overrides, validate_config
 
 GROUPS = ("fusion", "model", "trainer", "logger", "callbacks", "paths", "experiment", "hparams_search", "data")
-FUSIONS = ("rgb", "depth", "early", "late", "middle", "mlf")
+FUSIONS = ("rgb", "depth", "early", "late", "middle", "mlf", "attention")
 
 
 def options(group: str) -> list[str]:
@@ -151,7 +151,7 @@ def test_paper_kitti_holds_the_papers_numbers(tmp_path: Path) -> None:
     assert cfg.experiment_name == "paper_kitti"
 
 
-def test_fusion_study_is_a_multirun_over_the_six_fusions_the_ablation_and_the_oracles(tmp_path: Path) -> None:
+def test_fusion_study_is_a_multirun_over_the_seven_fusions_the_ablation_and_the_oracles(tmp_path: Path) -> None:
     from hydra import compose, initialize_config_dir
 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
@@ -260,7 +260,7 @@ def test_validate_config_errors_name_key_and_value(overrides: list[str], message
 
 def test_check_overrides_rejects_unknown_group_options() -> None:
     check_overrides(["fusion=rgb,mlf", "trainer=cpu", "hydra/launcher=submitit_local", "experiment=null", "-m"])
-    with pytest.raises(ConfigError, match=r"unknown fusion option 'rgbd'.*choose one of depth, early, late"):
+    with pytest.raises(ConfigError, match=r"unknown fusion option 'rgbd'.*choose one of attention, custom, depth, early, late"):
         check_overrides(["fusion=rgb,rgbd"])
     with pytest.raises(ConfigError, match=r"unknown trainer option 'tpu'"):
         check_overrides(["trainer=tpu"])

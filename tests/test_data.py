@@ -135,13 +135,14 @@ def test_scaled_intrinsics_follow_the_resized_image(tmp_path: Path) -> None:
 
 
 def test_datamodule_scales_intrinsics_of_the_calibration(synthetic_root: Path) -> None:
-    dm = KittiOdometryDataModule(synthetic_root, height=32, width=96, batch_size=2, num_workers=0)
+    dm = KittiOdometryDataModule(synthetic_root, height=H, width=W // 2, batch_size=2, num_workers=0)
     K_native = load_sequence(synthetic_root, "00").K
     item = dm.eval_dataset("test")[0]
-    expected = scale_intrinsics(K_native, (H, W), (32, 96))
+    expected = scale_intrinsics(K_native, (H, W), (H, W // 2))
     np.testing.assert_allclose(item["K"].numpy(), expected, rtol=1e-6)
-    assert item["K"][0, 0] == pytest.approx(K_native[0, 0] / 2) and item["K"][1, 1] == pytest.approx(K_native[1, 1] / 2)
-    assert item["frames"].shape == (2, 3, 32, 96) and item["depth_gt"].shape == (1, 32, 96)
+    # half the width, the full height: fx and cx halve, fy and cy stay
+    assert item["K"][0, 0] == pytest.approx(K_native[0, 0] / 2) and item["K"][1, 1] == pytest.approx(K_native[1, 1])
+    assert item["frames"].shape == (2, 3, H, W // 2) and item["depth_gt"].shape == (1, H, W // 2)
 
 
 # ---------------------------------------------------------------------------- snippet indices
@@ -387,7 +388,7 @@ def test_short_sequences_are_skipped_unless_the_split_empties(tmp_path: Path) ->
 
 
 def test_bad_settings_fail_in_init(handmade: Path) -> None:
-    with pytest.raises(ValueError, match="data.height=100: expected a positive multiple of 32"):
+    with pytest.raises(ValueError, match="data.height=100: expected a multiple of 32, at least 64"):
         kitti_dm(handmade, height=100)
     with pytest.raises(ValueError, match="data.test_sequences='09': expected a list"):
         kitti_dm(handmade, test_sequences="09")

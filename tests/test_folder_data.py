@@ -80,6 +80,7 @@ def test_a_video_gives_the_trajectory_of_the_kitti_layout_reader(tiny_dataset: P
     (expected,), (got,) = kitti["results"], own["results"]
     assert got.seq == "00" and len(got.poses) == len(frames)
     np.testing.assert_allclose(got.poses, expected.poses, atol=1e-5)
+    assert np.abs(expected.poses[-1] - np.eye(4)).max() > 1e-3  # the nets do move: the match is not I == I
 
     # the cache holds the frames bit for bit and the calibration unchanged (no resize at 64x192)
     (root,) = (tmp_path / "cache").iterdir()
@@ -200,8 +201,8 @@ def test_training_without_ground_truth_selects_on_the_photometric_loss(tiny_data
     overrides = [o for o in tiny_train_overrides(tiny_dataset) if not o.startswith(("data.root=", "data.synthetic="))]
     overrides += [
         "data=folder", f"data.source={images}", "data.intrinsics.fov_deg=80", f"data.cache_dir={tmp_path / 'cache'}",
-        "data.val_fraction=0.25", "fusion=rgb", "callbacks.last_checkpoint=null",
-        "model.select_on=photometric",  # what data.select_on says (model.select_on follows it once wired)
+        "data.val_fraction=0.25", "data.width=64", "data.crop=true", "fusion=rgb", "callbacks.last_checkpoint=null",
+        "model.select_on=photometric",  # the value of data.select_on, given explicitly
         "test=false",
     ]
     run_dir = tmp_path / "run"
@@ -229,6 +230,15 @@ def test_the_datamodule_splits_one_sequence_into_train_and_val(tiny_dataset: Pat
     assert (len(train), len(val), len(test)) == (6, 2, 8) and data.gt_poses("val") == {}
     assert np.array_equal(val.image(0), test.image(6)) and data.sequences("test") == ["00"]
     assert len(data.train_dataset()) == 4 and len(data.eval_dataset("val")) == 1
+
+    # with ground truth (one pose a source frame) each split gets its part of it
+    truth = load_kitti_poses(tiny_dataset / "poses" / "00.txt")[0]
+    posed = FolderDataModule(images, {"fov_deg": 80}, poses=tiny_dataset / "poses" / "00.txt", val_fraction=0.25,
+                             cache_dir=tmp_path / "cache", height=H, width=W, num_workers=0)
+    posed.prepare_data()
+    assert posed.root != data.root
+    np.testing.assert_allclose(posed.gt_poses("val")["00"], truth[6:], atol=1e-8)
+    np.testing.assert_allclose(posed.gt_poses("test")["00"], truth, atol=1e-8)
     short = FolderDataModule(images, {"fov_deg": 80}, val_fraction=0.7, cache_dir=tmp_path / "cache", height=H,
                              width=W)
     short.prepare_data()  # the same cache: the split is no part of it

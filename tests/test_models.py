@@ -545,7 +545,7 @@ def test_unknown_names_and_options_are_rejected():
         build_pose_net("rgb", height=H, width=W, rotation="quaternion")
     with pytest.raises(ValueError, match="depth_channels must be one of"):
         build_pose_net("depth", height=H, width=W, depth_channels=2)
-    with pytest.raises(ValueError, match="exchange must be one of"):
+    with pytest.raises(ValueError, match="fusion.pose_net.exchange='half': expected one of paper"):
         build_pose_net("mlf", height=H, width=W, exchange="half")
 
 

@@ -57,7 +57,7 @@ def _finish(proc: subprocess.Popen) -> tuple[int, str, list[str]]:
 
 
 def _whole_suite_collected(config: pytest.Config) -> bool:
-    """Whether this session collected the whole of tests/ (then its ids are the checkout's)."""
+    """Whether this run collected the whole of tests/ (then its ids are the checkout's)."""
     if config.getoption("ignore") or config.getoption("ignore_glob") or config.getoption("lf", False):
         return False
     here = Path(config.invocation_params.dir)

@@ -23,7 +23,7 @@ from fusionvo.builders import build_system, build_trainer
 from fusionvo.geometry import invert_transform, pose_vec_to_mat
 from fusionvo.train import train
 
-FUSIONS = ("rgb", "depth", "early", "late", "middle", "mlf")
+FUSIONS = ("rgb", "depth", "early", "late", "middle", "mlf", "attention")
 LOSS_TERMS = ("train/loss", "train/photometric", "train/geometric", "train/smoothness", "train/regulariser")
 
 
@@ -173,7 +173,7 @@ def test_select_on_drives_best_val_and_the_checkpoint_monitor(tiny_dataset: Path
     cfg = compose_train(["experiment=synthetic_quick"], run_dir=tmp_path)
     assert cfg.model.select_on == "rpe_rot" and cfg.callbacks.model_checkpoint.monitor == "val/rpe_rot_avg"
     assert compose_train([], run_dir=tmp_path).callbacks.model_checkpoint.monitor == "val/t_rel_avg"
-    with pytest.raises(ValueError, match="select_on must be one of"):
+    with pytest.raises(ValueError, match="model.select_on='loss': expected one of"):
         build_system(compose_train([*tiny_train_overrides(tiny_dataset), "model.select_on=loss"], run_dir=tmp_path))
 
     # 4 steps, validation after steps 2 and 4: best_val follows rpe_rot, not t_rel

@@ -37,5 +37,5 @@ hydra:
   mode: MULTIRUN
   sweeper:
     params:
-      # the paper's six, the mlf net without channel exchange, and two oracle rows fed the true depth
-      variant: rgb,depth,early,late,middle,mlf,mlf_exchange_none,mlf_gt_depth,early_gt_depth
+      # the paper's six, cross-attention, the mlf net without channel exchange, two oracle rows fed the true depth
+      variant: rgb,depth,early,late,middle,mlf,attention,mlf_exchange_none,mlf_gt_depth,early_gt_depth

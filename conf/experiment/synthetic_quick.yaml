@@ -59,7 +59,7 @@ model:
   ema_decay: 0.99
   # select on the validation sequence's per-frame rotation error: its t_rel swings with a few segments'
   # scale and does not rank what the turn-heavy test sequences punish (experiments/results/make_train_cpu.md)
-  select_on: rpe_rot
+  select_on: ${oc.select:data.select_on,rpe_rot}
   scheduler:
     milestones: [220]         # steps: halve every rate for the last third
     gamma: 0.5

@@ -65,9 +65,9 @@ channels_last: true
 # Validate, select and test an exponential moving average of the weights with this decay
 # (fusionvo.callbacks.WeightAveraging, which the module attaches); null: the weights as trained (the paper).
 ema_decay: null
-# The validation average that selects best.ckpt (lower is better): t_rel, r_rel, ate_rmse, rpe_trans
-# or rpe_rot; callbacks.model_checkpoint.monitor follows it.
-select_on: t_rel
+# The validation average that selects best.ckpt (lower is better): t_rel, r_rel, ate_rmse, rpe_trans,
+# rpe_rot, or photometric (data without ground truth: data=folder sets it); callbacks.model_checkpoint.monitor follows it.
+select_on: ${oc.select:data.select_on,t_rel}
 min_depth: 0.1
 max_depth: 100.0
 # Trajectory alignment of the validation/test odometry metrics: 7dof (the monocular protocol), 6dof,

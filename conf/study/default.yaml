@@ -1,4 +1,4 @@
-# The fusion study (the paper's Table I on the synthetic set): nine rows trained from one shared start.
+# The fusion study (the paper's Table I on the synthetic set): ten rows trained from one shared start.
 # Every key is part of what the study means; study.json records them all.
 #   python -m fusionvo.study study.seeds=[0,1,2]
 
@@ -27,9 +27,9 @@ depth_frozen_steps: 200
 # none: fresh pose nets; start: every pose net's trunks from the start's rgb pose net (model.pose_init).
 pose_init: none
 
-# The report's rows, one conf/variant/ option each: the paper's six, mlf without channel exchange,
-# and two oracle rows fed the true depth.
-rows: [rgb, depth, early, late, middle, mlf, mlf_exchange_none, mlf_gt_depth, early_gt_depth]
+# The report's rows, one conf/variant/ option each: the paper's six, cross-attention (the seventh
+# strategy), mlf without channel exchange, and two oracle rows fed the true depth.
+rows: [rgb, depth, early, late, middle, mlf, attention, mlf_exchange_none, mlf_gt_depth, early_gt_depth]
 # One multirun per seed (jobs seed<S>-<n>): a study stopped part-way holds whole seeds.
 seeds: [0]
 # More fusionvo.train overrides for every job and for the start (not the row or sweep ones);

@@ -8,7 +8,8 @@ dict :func:`save_model_checkpoint` writes) with
   live weights in ``state_dict`` and the averaged ones, which are the ones evaluated, in
   ``fusionvo_ema["average"]`` (same keys);
 * ``fusionvo``: ``{"pose_net": {"name": ..., **kwargs}, "depth_net": {...}, "image_size": [H, W],
-  "min_depth": 0.1, "max_depth": 100.0, ...}`` (plain Python types only).
+  "min_depth": ..., "max_depth": ..., ...}`` (plain Python types only); a plug-in pose net (a class
+  outside the registry, docs/extending.md) adds ``"_target_": "package.module.Class"``.
 
 Loading needs neither Lightning nor the training code. Every checkpoint fusionvo reads (``odometry ckpt=``,
 ``train ckpt_path=``, ``model.depth_init``/``model.pose_init``, the study's start, ``convert``'s inputs,
@@ -19,6 +20,7 @@ naming the file.
 
 from __future__ import annotations
 
+import io
 import math
 import pickle
 from collections.abc import Mapping, Sequence
@@ -28,8 +30,9 @@ from typing import Any, Literal
 import torch
 import torch.nn as nn
 
+from fusionvo.geometry import DEPTH_RANGE
 from fusionvo.models import POSE_NETS, DepthNet, PoseNet, build_pose_net, pose_net_kwargs, start_from_rgb_pose
-from fusionvo.utils.atomic import atomic_save
+from fusionvo.utils.atomic import atomic_write_bytes
 
 META_KEY = "fusionvo"
 EMA_KEY = "fusionvo_ema"  # fusionvo.ema.WeightEMA state of a training checkpoint (the evaluated weights)
@@ -159,17 +162,20 @@ def build_checkpoint_meta(
     pose_kwargs: Mapping[str, Any],
     depth_kwargs: Mapping[str, Any] | None = None,
     image_size: Sequence[int] | None = None,
-    min_depth: float = 0.1,
-    max_depth: float = 100.0,
+    min_depth: float = DEPTH_RANGE[0],
+    max_depth: float = DEPTH_RANGE[1],
+    pose_target: str | None = None,
     **extra: Any,
 ) -> dict[str, Any]:
     """The ``fusionvo`` entry of a checkpoint.
 
     ``pose_kwargs`` may omit ``height``/``width`` (taken from ``image_size``); if both are given they must
     agree. ``pretrained`` paths are dropped: the weights come from the checkpoint itself. ``extra``
-    entries (e.g. ``source=...``) are stored as they are (plain values only).
+    entries (e.g. ``source=...``) are stored as they are (plain values only). ``pose_target``: the import
+    path of a pose net outside the registry (a plug-in, docs/extending.md), stored as ``_target_``; then
+    ``pose_name`` is only its label.
     """
-    if pose_name not in POSE_NETS:
+    if pose_target is None and pose_name not in POSE_NETS:
         raise ValueError(f"unknown pose net {pose_name!r}; valid names: {', '.join(POSE_NETS)}")
     pose = _plain(dict(pose_kwargs), "pose_net")
     depth = _plain(dict(depth_kwargs or {}), "depth_net")
@@ -186,11 +192,12 @@ def build_checkpoint_meta(
     for key, value in zip(("height", "width"), size):
         if pose.setdefault(key, value) != value:
             raise ValueError(f"pose_kwargs {key}={pose[key]} disagrees with image_size {size}")
-    for key in pose:
+    for key in pose if pose_target is None else ():
         if key not in pose_net_kwargs(pose_name):
             raise ValueError(f"pose net {pose_name!r} has no option {key!r}")
+    target = {} if pose_target is None else {"_target_": pose_target}
     return {
-        "pose_net": {"name": pose_name, **pose},
+        "pose_net": {"name": pose_name, **target, **pose},
         "depth_net": depth,
         "image_size": size,
         "min_depth": float(min_depth),
@@ -199,15 +206,20 @@ def build_checkpoint_meta(
     }
 
 
-def nets_meta(depth_net: nn.Module, pose_net: nn.Module, **extra: Any) -> dict[str, Any] | None:
+def nets_meta(depth_net: nn.Module, pose_net: nn.Module, fusion: str | None = None, **extra: Any) -> dict[str, Any] | None:
     """The checkpoint meta of two ``fusionvo.models`` nets, from the arguments they were built with
-    (``init_kwargs``); None for nets that do not record them (e.g. a test's stand-ins)."""
+    (``init_kwargs``); None for nets that do not record them (e.g. a test's stand-ins). A plug-in pose
+    net is recorded by its import path, labelled ``fusion`` (the config's ``fusion.name``)."""
     pose_kwargs = getattr(pose_net, "init_kwargs", None)
     depth_kwargs = getattr(depth_net, "init_kwargs", None)
     if pose_kwargs is None or depth_kwargs is None:
         return None
-    return build_checkpoint_meta(pose_name=type(pose_net).name, pose_kwargs=pose_kwargs, depth_kwargs=depth_kwargs,
-                                 **extra)
+    cls = type(pose_net)
+    if POSE_NETS.get(getattr(cls, "name", "")) is cls:
+        return build_checkpoint_meta(pose_name=cls.name, pose_kwargs=pose_kwargs, depth_kwargs=depth_kwargs, **extra)
+    label = fusion or getattr(cls, "name", "") or cls.__name__  # a plug-in: its import path rebuilds it
+    return build_checkpoint_meta(pose_name=label, pose_kwargs=pose_kwargs, depth_kwargs=depth_kwargs,
+                                 pose_target=f"{cls.__module__}.{cls.__qualname__}", **extra)
 
 
 def _prefixed_state(prefix: str, net: nn.Module) -> dict[str, torch.Tensor]:
@@ -223,7 +235,9 @@ def save_model_checkpoint(
         if key not in meta:
             raise ValueError(f"checkpoint meta lacks {key!r}; build it with build_checkpoint_meta")
     state = {**_prefixed_state("depth_net.", depth_net), **_prefixed_state("pose_net.", pose_net)}
-    return atomic_save(path, lambda tmp: torch.save({"state_dict": state, META_KEY: meta}, tmp))
+    buffer = io.BytesIO()  # serialised first: a full disk is then an OSError of the write, not torch's RuntimeError
+    torch.save({"state_dict": state, META_KEY: meta}, buffer)
+    return atomic_write_bytes(path, buffer.getbuffer())
 
 
 def load_state_strict(net: nn.Module, state: Mapping[str, torch.Tensor], where: str) -> None:
@@ -242,22 +256,54 @@ def load_state_strict(net: nn.Module, state: Mapping[str, torch.Tensor], where: 
     net.load_state_dict(state, strict=True)
 
 
+def import_allowed(target: str, allow_import: str | Sequence[str] | None) -> bool:
+    """Whether the class at ``target`` may be imported: fusionvo's own, or a package the user named."""
+    allowed = [allow_import] if isinstance(allow_import, str) else list(allow_import or ())
+    packages = {"fusionvo", *(p.strip() for item in allowed for p in str(item).split(",") if p.strip())}
+    return any(target == p or target.startswith(f"{p}.") for p in packages)
+
+
+def pose_net_of_meta(pose_meta: Mapping[str, Any], where: str, allow_import: str | Sequence[str] | None = None) -> PoseNet:
+    """The pose net a checkpoint's ``pose_net`` meta describes: a registry name, or a plug-in's import
+    path (``_target_``), which is imported only with the user's consent (``allow_import``)."""
+    import importlib
+
+    kwargs = dict(pose_meta)
+    name, target = kwargs.pop("name", None), kwargs.pop("_target_", None)
+    if target is None:
+        if name is None:
+            raise CheckpointError(f"{where}: checkpoint['{META_KEY}']['pose_net'] lacks 'name'")
+        return build_pose_net(name, **kwargs)
+    if not import_allowed(str(target), allow_import):
+        package = str(target).split(".", 1)[0]
+        raise CheckpointError(f"{where} holds the pose net {target} from outside fusionvo; importing it runs "
+                              f"that code: pass allow_import={package} to allow it")
+    module_name, _, attribute = str(target).rpartition(".")
+    try:
+        cls = getattr(importlib.import_module(module_name), attribute)
+    except (ImportError, AttributeError, ValueError) as err:
+        raise CheckpointError(f"{where}: its pose net {target} cannot be imported ({type(err).__name__}: {err})") from None
+    if not (isinstance(cls, type) and issubclass(cls, PoseNet)):
+        raise CheckpointError(f"{where}: its pose net {target} is not a fusionvo.models.PoseNet subclass")
+    return cls(**kwargs)
+
+
 def load_model_checkpoint(
-    path: str | Path, map_location: str | torch.device = "cpu"
+    path: str | Path, map_location: str | torch.device = "cpu", allow_import: str | Sequence[str] | None = None
 ) -> tuple[DepthNet, PoseNet, dict[str, Any]]:
-    """Rebuild ``(depth_net, pose_net, meta)`` from a fusionvo or Lightning checkpoint; nets in eval mode."""
+    """Rebuild ``(depth_net, pose_net, meta)`` from a fusionvo or Lightning checkpoint; nets in eval mode.
+
+    ``allow_import``: packages whose pose-net classes a checkpoint may name (``"my_package"``), since
+    rebuilding a plug-in imports the code the file names; fusionvo's own need none.
+    """
     path = Path(path)
     checkpoint = read_checkpoint(path, map_location=map_location)
     meta = checkpoint[META_KEY]
     for key in ("pose_net", "depth_net"):
         if not isinstance(meta.get(key), dict):
             raise ValueError(f"{path}: checkpoint['{META_KEY}'] lacks a {key!r} dict")
-    pose_kwargs = dict(meta["pose_net"])
-    pose_name = pose_kwargs.pop("name", None)
-    if pose_name is None:
-        raise ValueError(f"{path}: checkpoint['{META_KEY}']['pose_net'] lacks 'name'")
+    pose_net = pose_net_of_meta(meta["pose_net"], str(path), allow_import)
     depth_net = DepthNet(**meta["depth_net"])
-    pose_net = build_pose_net(pose_name, **pose_kwargs)
     # a full training checkpoint keeps the live weights in state_dict and the evaluated average apart
     state = {**checkpoint["state_dict"], **(checkpoint.get(EMA_KEY) or {}).get("average", {})}
     for prefix, net in zip(NET_PREFIXES, (depth_net, pose_net)):

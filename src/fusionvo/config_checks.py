@@ -103,14 +103,46 @@ def apply_rules(cfg: DictConfig, rules: dict[str, Any] = RULES) -> None:
             rule(value)
 
 
+BUILT_IN_POSE_NET = "fusionvo.models.build_pose_net"
+
+
+def check_pose_net(fusion: DictConfig) -> None:
+    """A registered pose net by name, or a :class:`~fusionvo.models.PoseNet` subclass by import path
+    (``fusion.pose_net._target_``, e.g. a class of the user's own package: docs/extending.md)."""
+    from fusionvo.models import POSE_NETS, PoseNet
+
+    target = (fusion.get("pose_net") or {}).get("_target_")
+    if target == BUILT_IN_POSE_NET:
+        if fusion.get("name") not in POSE_NETS:
+            raise ConfigError(f"fusion.name={fusion.get('name')!r}: expected one of {', '.join(sorted(POSE_NETS))}, "
+                              f"or a class of your own as fusion=custom fusion.pose_net._target_=<module.Class>")
+        return
+    cls = import_pose_class(str(target), key="fusion.pose_net._target_")
+    if not (isinstance(cls, type) and issubclass(cls, PoseNet)):
+        raise ConfigError(f"fusion.pose_net._target_={target!r}: not a fusionvo.models.PoseNet subclass "
+                          f"(the contract: docs/extending.md)")
+
+
+def import_pose_class(path: str, key: str) -> Any:
+    """The object at ``path`` (``package.module.Class``); one line naming ``key`` and the path if it is not there."""
+    import importlib
+
+    module_name, _, attribute = path.rpartition(".")
+    try:
+        return getattr(importlib.import_module(module_name), attribute)
+    except (ImportError, AttributeError, ValueError) as err:
+        raise ConfigError(f"{key}={path!r}: cannot import it ({type(err).__name__}: {err}); is its package "
+                          f"installed or on PYTHONPATH?") from None
+
+
 def validate_config(cfg: DictConfig) -> None:
     """Check what would otherwise fail late (or silently) before anything is built.
 
     Raises:
         ConfigError: one line naming the key, the value and what is expected.
     """
+    from fusionvo.evaluation_steps import SELECT_KEYS
     from fusionvo.metrics import ALIGNMENTS, ODOMETRY_KEYS
-    from fusionvo.models import POSE_NETS
 
     for key in ("data", "fusion", "model", "trainer"):
         if key not in cfg or cfg[key] is None:
@@ -118,8 +150,7 @@ def validate_config(cfg: DictConfig) -> None:
     for key in ("data", "fusion", "model", "trainer"):
         _check_resolves(cfg, key)
     check_mandatory(cfg)
-    if cfg.fusion.get("name") not in POSE_NETS:
-        raise ConfigError(f"fusion.name={cfg.fusion.get('name')!r}: expected one of {', '.join(sorted(POSE_NETS))}")
+    check_pose_net(cfg.fusion)
     apply_rules(cfg)
     _check_data_root(cfg.data)
     loss = cfg.model.get("loss") or {}
@@ -127,7 +158,7 @@ def validate_config(cfg: DictConfig) -> None:
     expect_depth_range(cfg.model.get("min_depth"), cfg.model.get("max_depth"))
     expect_lr_scales(cfg.model.get("pose_lr_scale", 1.0), cfg.model.get("exchange_lr_scale"))
     expect_choice("model.alignment", cfg.model.get("alignment", "7dof"), ALIGNMENTS)
-    expect_choice("model.select_on", cfg.model.get("select_on", "t_rel"), ODOMETRY_KEYS)
+    expect_choice("model.select_on", cfg.model.get("select_on", "t_rel"), SELECT_KEYS)
     expect_choice("optimized_metric", cfg.get("optimized_metric"), ODOMETRY_KEYS)
     expect_depth_source(cfg.fusion.get("depth_source", "predicted"), bool(cfg.data.get("train_depth", False)))
     for split in ("val", "test"):
@@ -146,7 +177,7 @@ def validate_config(cfg: DictConfig) -> None:
 
 
 def _check_data_root(data: DictConfig) -> None:
-    if data.get("synthetic") is not None:
+    if data.get("synthetic") is not None or data.get("source") is not None:  # generated or prepared on first use
         return
     hint = "point it at a KITTI odometry root holding sequences/ and poses/ (e.g. data.root=/data/kitti_odometry)"
     if OmegaConf.is_missing(data, "root"):

@@ -27,7 +27,12 @@ import torch
 from omegaconf import OmegaConf
 from rich.console import Console
 
-from fusionvo.checkpoint import build_checkpoint_meta, load_state_strict, read_checkpoint, save_model_checkpoint
+from fusionvo.checkpoint import (
+    build_checkpoint_meta,
+    load_state_strict,
+    read_checkpoint,
+    save_model_checkpoint,
+)
 from fusionvo.models import DepthNet, PoseNet, build_pose_net
 
 #: Release variant → (our pose net, output scale of the released code).
@@ -280,9 +285,9 @@ def main(argv: Sequence[str] | None = None) -> Path:
     return run_main(convert, argv, prog="fusionvo.convert")
 
 
-def convert(argv: Sequence[str] | None = None) -> Path:
-    """The CLI's work: parse ``key=value`` arguments, convert, write the checkpoint."""
-    args = list(sys.argv[1:] if argv is None else argv)
+def parse_args(argv: Sequence[str]) -> dict[str, Any]:
+    """The CLI's ``key=value`` arguments, checked: ``{from, src, out, variant[, output_scale]}``."""
+    args = list(argv)
     for arg in args:
         if "=" not in arg:
             raise ValueError(f"arguments are key=value overrides, got {arg!r}")
@@ -299,6 +304,12 @@ def convert(argv: Sequence[str] | None = None) -> Path:
             )
     if cfg["from"] != "mlfvo":
         raise ValueError(f"unknown source format from={cfg['from']!r}; valid: mlfvo")
+    return cfg
+
+
+def convert(argv: Sequence[str] | None = None) -> Path:
+    """The CLI's work: parse ``key=value`` arguments, convert, write the checkpoint."""
+    cfg = parse_args(sys.argv[1:] if argv is None else argv)
     console = Console()
     console.print(f"converting MLF-VO release [bold]{cfg['src']}[/] (variant {cfg['variant']})")
     depth_net, pose_net, meta = convert_mlfvo(cfg["src"], str(cfg["variant"]), cfg.get("output_scale"))

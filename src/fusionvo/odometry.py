@@ -18,6 +18,7 @@ the checkpoint's image size and runs as sequence ``00``.
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -32,6 +33,8 @@ from torch import nn
 from fusionvo.geometry import DEPTH_RANGE
 from fusionvo.inference import infer_clip
 from fusionvo.trajectory import chain_relative_poses, save_kitti_poses, save_tum_poses, sequence_name
+
+log = logging.getLogger(__name__)
 
 PRECISIONS = ("fp32", "bf16")
 KITTI_RATE = 10.0  # frames per second behind the TUM timestamps of a sequence without times.txt
@@ -185,11 +188,19 @@ def default_out_dir(ckpt: str | Path) -> Path:
 
 
 def frame_times(folder: str | Path, num_frames: int) -> np.ndarray:
-    """Seconds ``(N,)`` of a sequence's frames: its ``times.txt`` (KITTI layout), else ``index / 10 Hz``."""
-    from fusionvo.data.folder import read_times
-
-    times = read_times(Path(folder) / "times.txt", num_frames)
-    return np.arange(num_frames) / KITTI_RATE if times is None else times
+    """Seconds ``(N,)`` of a sequence's frames: its ``times.txt`` (KITTI layout, one number a line), else
+    ``index / 10 Hz`` (also, with a warning, when the file is malformed or has another count)."""
+    path = Path(folder) / "times.txt"
+    if path.is_file():
+        try:
+            times = np.loadtxt(path, dtype=np.float64, ndmin=1)
+            if times.shape == (num_frames,):
+                return times
+            why = f"{times.size} timestamps for {num_frames} frames"
+        except ValueError as err:
+            why = f"not one number a line ({err})"
+        log.warning("%s: %s; the TUM timestamps are frame index / %g Hz", path, why, KITTI_RATE)
+    return np.arange(num_frames) / KITTI_RATE
 
 
 def plot_top_down(
@@ -320,6 +331,7 @@ def run_odometry(
     progress: bool = True,
     compile: bool = False,
     folder: Mapping[str, Any] | None = None,
+    allow_import: str | Sequence[str] | None = None,
 ) -> dict[str, Any]:
     """Load a checkpoint, run it over ``seqs`` of ``root``, write trajectories (and metrics.json).
 
@@ -328,6 +340,8 @@ def run_odometry(
     calls of each batch shape compile (20-30 s per net and shape on 2 cores); then a pair takes 7 %
     (fp32) to 17 % (bf16) less time at 192x640 (experiments/results/pose_inference_cpu.md). Results
     equal the plain nets' up to float rounding.
+
+    ``allow_import``: packages whose pose-net class a checkpoint may name (a plug-in, docs/extending.md).
 
     ``folder``: the ``data.*`` keys of a video or image folder (``source``, ``intrinsics``, ``fps``,
     ``source_fps``, ``poses``, ``crop``, ``cache_dir``; :mod:`fusionvo.data.folder`): it is prepared
@@ -363,7 +377,7 @@ def run_odometry(
     source = None if folder is None else folder_source(folder)  # checked before the checkpoint load too
     for name in names if source is None else ():  # the layout, calibration, headers and poses, likewise
         load_sequence(check_root(Path(root)), name)
-    depth_net, pose_net, meta = load_model_checkpoint(ckpt)
+    depth_net, pose_net, meta = load_model_checkpoint(ckpt, allow_import=allow_import)
     if "image_size" not in meta:
         raise ValueError(f"{ckpt}: checkpoint meta has no 'image_size' [H, W]")
     if meta.get("depth_source", "predicted") != "predicted":
@@ -468,7 +482,10 @@ def _run(cfg: Any) -> None:
     from fusionvo.utils.cli import require
 
     ckpt = require(cfg, "ckpt", "python -m fusionvo.odometry ckpt=<run_dir>/checkpoints/best.ckpt data.root=ROOT")
-    root = require(cfg, "data.root", f"python -m fusionvo.odometry ckpt={ckpt} data.root=<KITTI-layout root>")
+    folder = cfg.data if cfg.data.get("source") is not None else None  # a video or image folder
+    root = None if folder is not None else require(
+        cfg, "data.root", f"python -m fusionvo.odometry ckpt={ckpt} data.root=<KITTI-layout root> "
+                          f"(or data.source=<video or image folder>)")
     tune_cpu_allocator()
     if cfg.num_threads is not None:
         torch.set_num_threads(int(cfg.num_threads))
@@ -483,6 +500,8 @@ def _run(cfg: Any) -> None:
         alignment=str(cfg.alignment),
         progress=bool(cfg.progress),
         compile=bool(cfg.compile),
+        folder=folder,
+        allow_import=cfg.get("allow_import"),
     )
     print_summary(summary)
 

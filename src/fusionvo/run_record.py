@@ -83,9 +83,12 @@ class RunRecord:
         alignment = system.hparams.alignment
         self.test, self.exchange = system.test_results, system.test_exchange
         self.test_depth, self.test_conditions = system.test_depth_results, system.test_conditions
-        self.baseline_straight = straight_motion_baseline(datamodule.gt_poses("test"), alignment=alignment)
+        gt_poses = datamodule.gt_poses("test")
+        if not gt_poses:  # a user's own video without ground truth: nothing to compare with
+            return
+        self.baseline_straight = straight_motion_baseline(gt_poses, alignment=alignment)
         self.baseline_straight_conditions = straight_motion_conditions(
-            datamodule.gt_poses("test"), datamodule.frame_conditions("test"), alignment=alignment
+            gt_poses, datamodule.frame_conditions("test"), alignment=alignment
         )
 
     def objective(self, key: str) -> float:

@@ -108,7 +108,7 @@ class FusionVOSystem(EvaluationSteps, pl.LightningModule):
         self.depth_net, self.pose_net, self.loss = depth_net, pose_net, loss
         self.optimizer_factory, self.scheduler_factory = optimizer, scheduler
         self.checkpoint_meta = checkpoint_meta if checkpoint_meta is not None else nets_meta(
-            depth_net, pose_net, min_depth=min_depth, max_depth=max_depth, depth_source=depth_source)
+            depth_net, pose_net, fusion=fusion, min_depth=min_depth, max_depth=max_depth, depth_source=depth_source)
         self.force_nan_steps = {int(s) for s in force_nan_steps}
         self.val_odometry: OdometryMetric | None = None
         self.test_odometry: OdometryMetric | None = None
@@ -198,12 +198,15 @@ class FusionVOSystem(EvaluationSteps, pl.LightningModule):
             target_pyramid=[level[:, 1] for level in pyramid] if pyramid is not None else None,
             bn_scales=self.pose_net.exchangeable_bn_scales(),
         )
-        total = out.total * float("nan") if self.global_step in self.force_nan_steps else out.total
+        extra = self.pose_net.extra_losses() if hasattr(self.pose_net, "extra_losses") else {}
+        total = out.total + sum(extra.values()) if extra else out.total
+        total = total * float("nan") if self.global_step in self.force_nan_steps else total
         self.last_step_skipped = not self._all_ranks_finite(total)
         if self.last_step_skipped:
             return self._skip_step()
         terms = {"loss": total, "photometric": out.photometric, "geometric": out.geometric,
-                 "smoothness": out.smoothness, "regulariser": out.regulariser}
+                 "smoothness": out.smoothness, "regulariser": out.regulariser,
+                 **{f"extra/{name}": value for name, value in extra.items()}}
         # the depth net's health without ground truth: a flat, saturated disparity and a vanishing
         # translation are how the short runs fail (experiments/results/make_train_cpu.md)
         terms.update(disparity_health(disps[0][:, 1]))

@@ -1,25 +1,14 @@
 """``python -m fusionvo.train``: train one fusion variant, test it, write the run directory.
 
-    python -m fusionvo.train                                  # mlf on the embedded synthetic set
-    python -m fusionvo.train fusion=rgb trainer=cpu logger=many
+    python -m fusionvo.train experiment=synthetic_quick [fusion=rgb]       # what make train runs
     python -m fusionvo.train experiment=paper_kitti data.root=/data/kitti_odometry
-    python -m fusionvo.train -m experiment=fusion_study seed=0,1,2
+    python -m fusionvo.train -m experiment=synthetic_quick fusion=rgb,mlf seed=0,1,2
     python -m fusionvo.train ckpt_path=<run>/checkpoints/last.ckpt     # resume exactly
-    python -m fusionvo.train train=false ckpt_path=<run>/checkpoints/best.ckpt   # test only
 
-The run directory (docs/architecture.md, "Run directory"): ``.hydra/`` (Hydra's composed config),
-``config.yaml`` (the same, resolved), ``checkpoints/{best,last}.ckpt``, ``trajectories/NN.txt``,
-``plots/*.png``, ``metrics.json`` (:class:`~fusionvo.run_record.RunRecord`), and the loggers' folders.
-
-Errors (:func:`fusionvo.utils.cli.run_job`, exit codes in :mod:`fusionvo.utils.cli`): bad input (a config
-value, a missing or corrupt file, found before or during the run) prints one ``error: ...`` line and exits
-with code 2; a failed run exits non-zero; either writes ``metrics.json`` with ``"status": "failed"`` and the
-traceback to the run's ``train.log``, never to the console (``debug=true``: there too). In a multirun a
-failed job is recorded the same way and returns NaN, the other jobs go on, and the sweep exits with code 1
-and one line naming the failed jobs' folders. :func:`main` runs it all in-process.
-
-The pieces: :mod:`fusionvo.config_checks` (overrides, config), :mod:`fusionvo.builders` (system, trainer),
-:mod:`fusionvo.run_record` (metrics.json), :mod:`fusionvo.utils.loggers` (logger clean-up).
+The run directory and ``metrics.json`` (:class:`~fusionvo.run_record.RunRecord`): docs/architecture.md.
+Errors (:mod:`fusionvo.utils.cli`): bad input, found before or during the run, is one ``error: ...`` line and
+exit code 2; the traceback goes to the run's ``train.log`` (``debug=true``: to the console too). A failed
+multirun job is recorded, the other jobs go on, and the sweep exits 1 naming the failed jobs' folders.
 """
 
 from __future__ import annotations

@@ -116,10 +116,6 @@ class LastCheckpoint(AtomicModelCheckpoint):
         """Where the resume point lies (None before Lightning has set the folder up)."""
         return None if self.dirpath is None else Path(self.dirpath) / f"{self.filename}{self.FILE_EXTENSION}"
 
-    def _should_remove_checkpoint(self, trainer: pl.Trainer, previous: str, current: str) -> bool:
-        # every save is the same file: nothing to delete
-        return Path(previous).absolute() != Path(current).absolute()
-
     def save_now(self, trainer: pl.Trainer) -> None:
         """Write ``last.ckpt`` at this step unless it already holds it."""
         if self._last_global_step_saved != trainer.global_step:
@@ -301,7 +297,8 @@ class _SignalStop(Checkpoint):
     its batch end sees the step's RNG state and weight average taken, as a periodic save does.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, trainer: pl.Trainer) -> None:
+        self.trainer = trainer
         self.signum: int | None = None
         self.fitting = False  # inside the block: the handler may unwind the fit
         self.training = False  # between on_train_start and on_train_end: a batch end will come
@@ -311,7 +308,8 @@ class _SignalStop(Checkpoint):
         if self.signum is None:
             self.signum = signum
             self._quiet_workers()
-            if self.fitting and not self.training:  # setup, data preparation, sanity check: nothing to save
+            # setup, data preparation, sanity check, validation: no batch end comes soon, stop at once
+            if self.fitting and not (self.training and self.trainer.training):
                 raise _StopNow
         elif signum == signal.SIGINT and self.fitting:  # a second Ctrl-C: at once, last.ckpt is the previous save
             raise _StopNow
@@ -331,6 +329,10 @@ class _SignalStop(Checkpoint):
 
     def on_train_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         self.training = True
+        if trainer.world_size == 1:
+            # Lightning's SIGTERM handler (registered at the fit's start) makes its loops raise right after
+            # the batch end, before a stop there could be saved; one process needs none of its other work
+            signal.signal(signal.SIGTERM, self.handle)
 
     def on_train_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         self.training = False
@@ -386,13 +388,15 @@ def stop_on_signal(trainer: pl.Trainer) -> Iterator[None]:
     command killed by it): 130 for SIGINT, 143 for SIGTERM. ``fusionvo.utils.cli.run_job`` prints the
     message as the one line and exits with it.
 
-    Lightning's own SIGTERM handler (it tells the loops, and in DDP the other ranks) runs beside ours.
-    Outside the main thread signals cannot be caught and the block runs as it is.
+    A signal during validation stops at once too (the resume point is the last save). In one process,
+    Lightning's own SIGTERM handler is set aside once training starts (its loops would stop right after
+    the batch end, before the stop is saved); with several (DDP) it runs beside ours and tells the other
+    ranks. Outside the main thread signals cannot be caught and the block runs as it is.
     """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    stop = _SignalStop()
+    stop = _SignalStop(trainer)
     previous = {signum: signal.getsignal(signum) for signum in EXIT_CODES}
     for signum in EXIT_CODES:
         signal.signal(signum, stop.handle)

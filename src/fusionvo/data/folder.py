@@ -75,7 +75,6 @@ __all__ = [
     "SEQUENCE",
     "prepare_folder",
     "read_fingerprint",
-    "read_times",
 ]
 
 log = logging.getLogger(__name__)
@@ -379,24 +378,6 @@ def read_fingerprint(root: str | Path) -> str | None:
     """The fingerprint in ``root/fingerprint.txt``, or None when there is none (not prepared)."""
     path = Path(root) / FINGERPRINT_FILE
     return path.read_text().strip() if path.is_file() else None
-
-
-def read_times(path: str | Path, num_frames: int) -> np.ndarray | None:
-    """Seconds ``(N,)`` of a KITTI ``times.txt`` (one number a line), or None without the file.
-
-    Raises:
-        ValueError: a line that is not a number, or not ``num_frames`` lines.
-    """
-    path = Path(path)
-    if not path.is_file():
-        return None
-    try:
-        times = np.loadtxt(path, dtype=np.float64, ndmin=1)
-    except ValueError as err:
-        raise ValueError(f"{path}: not one number a line ({err})") from None
-    if times.shape != (num_frames,):
-        raise ValueError(f"{path}: {times.size} timestamps for {num_frames} frames; expected one a frame")
-    return times
 
 
 def _is_placeholder(root: Path) -> bool:

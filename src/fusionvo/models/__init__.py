@@ -1,4 +1,5 @@
-"""Networks: the ResNet-18 trunk, the Monodepth2 depth net, the six pose nets, their frozen inference copies."""
+"""Networks: the ResNet-18 trunk, the Monodepth2 depth net, the six pose nets of the paper's study
+(a seventh, cross-attention, is the plug-in :mod:`fusionvo.models.attention`), their frozen inference copies."""
 
 from fusionvo.geometry import disp_to_depth
 from fusionvo.models.depth import DepthNet, DepthOutput

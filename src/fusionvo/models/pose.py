@@ -219,6 +219,11 @@ class PoseNet(RecordsInitKwargs, nn.Module):
         """Unscaled ``(B, 6)`` from the pairs ``rgb`` ``(B, 6, H, W)``, ``depth`` ``(B, 2c, H, W)``."""
         raise NotImplementedError
 
+    def extra_losses(self) -> dict[str, torch.Tensor]:
+        """Terms the net adds to the training loss, already weighted (``{name: scalar}``; logged as
+        ``train/extra/<name>``). None by default; a plug-in's own regulariser goes here."""
+        return {}
+
     # ------------------------------------------------------------------------- channel exchange
     def exchangeable_bn_scales(self) -> list[torch.Tensor]:
         """1-D γ of the exchangeable channels of every BN layer with channel exchange, per stream."""
