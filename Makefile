@@ -1,11 +1,11 @@
 # fusionvo — every target builds what it needs from nothing.
-#   make install    .venv with fusionvo[dev], editable, at the versions in constraints.txt
+#   make install    .venv with fusionvo[dev,export], editable, at the versions in constraints.txt
 #   make train      the main job (experiment=synthetic_quick); ARGS= adds Hydra overrides
 #   make test       the whole suite (what CI runs); ARGS= adds pytest options
 #   make test-fast  the unit tests (-m "not slow": no training, subprocesses or multi-net checks), under 3 min
 #   make lint       ruff on src, tests and benchmarks
 #   make bench      the speed and memory benchmarks in benchmarks/
-#   make study      experiments/run_study.py; ARGS= picks the study
+#   make study      python -m fusionvo.study (conf/study/default.yaml); ARGS= adds its overrides
 #   make gpu-wheels the wheels benchmarks/gpu_check.sh installs on the device machine
 #   make clean      remove .venv and run outputs
 PY ?= python3
@@ -22,7 +22,7 @@ $(STAMP): pyproject.toml constraints.txt
 	$(BIN)/pip install --upgrade pip
 	# torch first and pinned: a bare or ranged torch would pull a multi-GB CUDA build.
 	$(BIN)/pip install -c constraints.txt torch==2.13.0
-	$(BIN)/pip install -c constraints.txt -e '.[dev]'
+	$(BIN)/pip install -c constraints.txt -e '.[dev,export]'
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -15,7 +15,8 @@ README = REPO / "README.md"
 DOCS = (README, REPO / "docs" / "extending.md")
 #: Hydra entry points: module -> the conf/ file its arguments compose.
 HYDRA_APPS = {"fusionvo.train": "train", "fusionvo.odometry": "odometry", "fusionvo.evaluate": "evaluate",
-              "fusionvo.report": "report", "fusionvo.study": "study", "fusionvo.export": "export"}
+              "fusionvo.report": "report", "fusionvo.study": "study", "fusionvo.export": "export",
+              "fusionvo.heldout": "heldout"}
 
 
 def shell_commands(path: Path = README) -> list[str]:

@@ -312,3 +312,30 @@ def test_report_on_a_real_tiny_multirun(tiny_multirun: Path, tmp_path: Path) -> 
     assert "mlf (debug_nan_steps=[]) − rgb (debug_nan_steps=[]) | 1 |" in markdown  # one seed: n.d.
     assert markdown.count("| failed: ") == sum(m["status"] != "ok" for m in jobs.values())
 
+
+
+def test_held_out_drives_are_a_table_of_their_own_where_the_primary_comparison_is_made(study_dir: Path) -> None:
+    # the rgb and mlf jobs tested on held-out drives too: mlf better by 2 points of t_rel on every seed
+    held = {"rgb": 30.0, "mlf": 28.0}
+    for job in sorted(p for p in study_dir.iterdir() if (p / "metrics.json").is_file()):
+        metrics = json.loads((job / "metrics.json").read_text())
+        if metrics["status"] != "ok" or metrics["fusion"] not in held:
+            continue
+        t_rel = held[metrics["fusion"]] + metrics["seed"]
+        block = {"100": {"t_rel": t_rel, "r_rel": 5.0, "ate_rmse": 20.0, "rpe_trans": 0.2, "rpe_rot": 0.1}}
+        block["average"] = dict(block["100"])
+        baseline = {"100": {"t_rel": 45.0, "r_rel": 30.0, "ate_rmse": 40.0, "rpe_trans": 0.17, "rpe_rot": 0.5}}
+        (job / "heldout.json").write_text(json.dumps({"kind": "heldout", "test": block, "baseline_straight":
+                                                      {**baseline, "average": baseline["100"]}}))
+    result = make_report(study_dir, plots=False, quiet=True)
+    markdown = (study_dir / "report.md").read_text()
+    assert "## Held-out test (the primary protocol)" in markdown
+    held_part = markdown.split("## Held-out test (the primary protocol)")[1]
+    # only the jobs with a heldout.json, on the held-out drive's sequence
+    assert "| rgb | 2 |" in held_part and "| mlf | 2 |" in held_part and "| late |" not in held_part.split("##")[0]
+    # the primary comparison is made on the held-out drives: mlf − rgb = −2 on each seed (SD 0)
+    primary = held_part.split("## Primary comparison")[1].splitlines()
+    row = next(line for line in primary if line.startswith("| mlf − rgb"))
+    assert "-2.00" in row and "primary" in row
+    # the old protocol's table is still the report's first
+    assert result["table"].sequences == list(SEQS)

@@ -1,16 +1,27 @@
-"""The study's uncertainty: t-intervals, paired differences and RPE per condition, on hand-made records."""
+"""The study's uncertainty on hand-made records: t-intervals, paired differences, RPE per condition, the
+primary comparison with Holm's adjustment, the bootstrap median and the collapsed runs."""
 
 from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from fusionvo.report import build_table, collect_runs, comparisons, condition_table, make_report, t_quantile
-from fusionvo.report.stats import mean_interval, paired_difference
+from fusionvo.report import (
+    build_table,
+    collect_runs,
+    comparisons,
+    condition_table,
+    make_report,
+    stats,
+    t_quantile,
+)
+from fusionvo.report.compare import collapse_table, is_collapsed, resolve_comparisons
+from fusionvo.report.stats import bootstrap_median, holm, mean_interval, paired_difference, paired_t_p, t_sf
 
 T2 = 4.302652729911275  # t(0.975, df=2)
 # test-average t_rel of three seeds per variant: hand-picked so that every case below is exact
@@ -179,3 +190,119 @@ def test_condition_figure_names_the_shaded_sections(tmp_path: Path) -> None:
     assert path == tmp_path / "plots" / "rpe_conditions_10.png" and path.stat().st_size > 10_000
     assert caption.endswith("shaded hard sections (frames): overexposed 10–14, low_light 25–29.")
     assert "rgb, mlf" in caption and not warnings
+
+
+def test_holm_on_a_worked_example() -> None:
+    # sorted 0.005, 0.01, 0.03, 0.04 times m − j + 1 = 4, 3, 2, 1: 0.02, 0.03, 0.06, 0.04; running max
+    # 0.02, 0.03, 0.06, 0.06; back in the given order:
+    assert holm([0.01, 0.04, 0.03, 0.005]) == pytest.approx([0.03, 0.06, 0.06, 0.02])
+    assert holm([0.3, 0.8]) == [pytest.approx(0.6), 0.8] and holm([0.6, 0.7]) == [1.0, 1.0]  # capped at 1
+    assert holm([0.02]) == [0.02] and holm([]) == []
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        holm([0.1, float("nan")])
+
+
+def _p_df2(t: float) -> float:
+    """Two-sided p of t with 2 degrees of freedom: P(T ≤ t) = ½ + t/(2√(2+t²)), so p = 1 − |t|/√(2+t²)."""
+    return 1 - abs(t) / math.sqrt(2 + t * t)
+
+
+def test_paired_t_p_closed_form_and_edges(monkeypatch: pytest.MonkeyPatch) -> None:
+    found = paired_difference(dict(enumerate(T_REL["mlf"])), dict(enumerate(T_REL["rgb"])))  # −2, −3, −1
+    assert found.p_value == pytest.approx(_p_df2(-2 * math.sqrt(3)), rel=1e-10)  # 0.0742
+    assert (found.p_value < 0.05) == found.distinguishable  # the test and the interval agree
+    assert paired_t_p(mean_interval([1.0, 1.0, 1.0])) == 0.0 and paired_t_p(mean_interval([0.0, 0.0])) == 1.0
+    assert paired_t_p(mean_interval([1.0])) is None
+    monkeypatch.setattr(stats, "scipy_stats", None)  # the pure tail (incomplete beta)
+    assert t_sf(2.0, 2) == pytest.approx(0.5 - 1 / math.sqrt(6), rel=1e-12)
+    assert t_sf(1.0, 1) == pytest.approx(0.25, rel=1e-12)  # Cauchy: ½ − atan(1)/π
+    assert t_sf(2.045229642, 29) == pytest.approx(0.025, rel=1e-8) and t_sf(-1.0, 1) == pytest.approx(0.75)
+    assert found.p_value == pytest.approx(_p_df2(-2 * math.sqrt(3)), rel=1e-10)
+
+
+def test_bootstrap_median_on_a_hand_made_sample() -> None:
+    # n = 7: a resample's median is ≤ 1 with probability P(≥ 4 of 7 draws are 1) = 0.010 < 0.025 and ≤ 2 with
+    # 0.108 (symmetric above): the 95 % interval is [2, 6]
+    found = bootstrap_median([5.0, 1.0, 7.0, 3.0, 2.0, 6.0, 4.0])
+    assert (found.median, found.low, found.high, found.n) == (4.0, 2.0, 6.0, 7)
+    assert found.low <= found.median <= found.high
+    assert bootstrap_median([5.0, 1.0, 7.0, 3.0, 2.0, 6.0, 4.0]) == found  # fixed RNG seed: deterministic
+    # n = 4 with a collapsed run (+∞): median (9 + 11)/2; a resample holds ≥ 3 copies of ∞ with p = 0.051 > 0.025
+    assert bootstrap_median([7.0, 9.0, 11.0, math.inf]) == stats.Median(10.0, 7.0, math.inf, 4)
+    assert bootstrap_median([3.5]) == stats.Median(3.5, 3.5, 3.5, 1)  # degenerate: one value
+    with pytest.raises(ValueError, match="without NaN"):
+        bootstrap_median([1.0, float("nan")])
+
+
+def test_primary_comparison_uncorrected_the_others_by_holm(three_seed_study: Path) -> None:
+    tested = resolve_comparisons(comparisons(build_table(collect_runs(three_seed_study))))
+    assert [(t.comparison.label, t.primary) for t in tested][:2] == [("mlf − rgb", True), ("early − rgb", False)]
+    by_label = {t.comparison.label: t for t in tested}
+    primary = by_label["mlf − rgb"]
+    assert primary.p == pytest.approx(_p_df2(-2 * math.sqrt(3))) and primary.p_holm is None and not primary.resolved
+    # the other five: early and the ablation −3 and −1 on every seed (p = 0); the rest t = −√3, −4, and
+    # −(8/3)/(s/√3) with s² = 19/12 (differences −2.5, −4, −1.5)
+    raw = {"early − rgb": 0.0, "mlf − mlf exchange=none": 0.0, "mlf exchange=none − rgb": _p_df2(math.sqrt(3)),
+           "mlf gt-depth − mlf": _p_df2(4.0), "mlf gt-depth − rgb": _p_df2(8 / 3 / math.sqrt(19 / 36))}
+    assert {k: by_label[k].p for k in raw} == pytest.approx(raw)
+    # sorted 0, 0, 0.057, 0.067, 0.225 times 5, 4, 3, 2, 1, running max
+    holm_p = {"early − rgb": 0.0, "mlf − mlf exchange=none": 0.0, "mlf gt-depth − mlf": 3 * _p_df2(4.0),
+              "mlf gt-depth − rgb": 3 * _p_df2(4.0), "mlf exchange=none − rgb": _p_df2(math.sqrt(3))}
+    assert {k: by_label[k].p_holm for k in holm_p} == pytest.approx(holm_p)
+    assert {k for k in raw if by_label[k].resolved} == {"early − rgb", "mlf − mlf exchange=none"}
+    # another primary: mlf − rgb joins the family (m = 6) and the ablation is reported uncorrected
+    other = resolve_comparisons(comparisons(build_table(collect_runs(three_seed_study))),
+                               primary=("mlf", "mlf exchange=none", "t_rel"))
+    assert other[0].comparison.label == "mlf − mlf exchange=none" and other[0].primary
+    assert sum(t.p_holm is not None for t in other) == 5 + 1 - 1
+
+
+def _collapsing_study(root: Path) -> Path:
+    """The three-seed study with straight motion at t_rel 13.5 (rgb and the ablation collapse at seed 2), a
+    failed early job (seed 3) and a late variant whose only job failed."""
+    for job in root.iterdir():
+        metrics = json.loads((job / "metrics.json").read_text())
+        for block in metrics["baseline_straight"].values():
+            block["t_rel"] = 13.5
+        (job / "metrics.json").write_text(json.dumps(metrics))
+    for num, (variant, seed) in enumerate((("early", 3), ("late", 0)), start=100):
+        (root / str(num)).mkdir()
+        (root / str(num) / "metrics.json").write_text(json.dumps(
+            {"variant": variant, "fusion": variant, "seed": seed, "status": "failed", "error": "NaN loss\nTraceback"}))
+    return root
+
+
+def test_collapsed_runs_stay_in_their_rows(three_seed_study: Path) -> None:
+    table = build_table(collect_runs(_collapsing_study(three_seed_study)))
+    found = {c.label: c for c in collapse_table(table)}
+    assert {k: (c.jobs, c.collapsed) for k, c in found.items()} == {
+        "rgb": (3, 1), "early": (4, 1), "mlf": (3, 0), "mlf exchange=none": (3, 1), "mlf gt-depth": (3, 0),
+        "late": (1, 1)}
+    assert found["early"].rate == 0.25 and found["early"].mean.mean == pytest.approx(9.0)  # mean: its 3 runs
+    assert found["early"].median == stats.Median(10.0, 7.0, math.inf, 4)  # the failed job as +∞
+    assert found["rgb"].median.median == 12.0 and found["rgb"].mean.mean == 12.0  # 14 ≥ 13.5 stays in
+    assert found["late"].mean is None and found["late"].median == stats.Median(math.inf, math.inf, math.inf, 1)
+    run = table.rows[0].runs[0]
+    assert not is_collapsed(run, 13.5) and is_collapsed(run, run.test["average"]["t_rel"])  # ≥ the bar
+    assert not is_collapsed(run, None)
+    nan_run = replace(run, test={"average": {"t_rel": float("nan")}})
+    assert is_collapsed(nan_run, None) and is_collapsed(replace(run, status="failed", test={}), 13.5)
+
+
+def test_report_states_the_primary_the_power_the_collapses_and_the_coverage(three_seed_study: Path) -> None:
+    make_report(_collapsing_study(three_seed_study), plots=False, quiet=True)
+    markdown = (three_seed_study / "report.md").read_text()
+    half = T2 / math.sqrt(3)
+    assert "## Primary comparison and multiplicity (Δ t_rel (%), test average)" in markdown
+    assert (f"| mlf − rgb | primary | 3 | -2.00 [{-2 - half:.2f}, {-2 + half:.2f}] | "
+            f"{_p_df2(2 * math.sqrt(3)):.3f} | — | no |") in markdown
+    assert f"| mlf gt-depth − mlf | other | 3 | -0.67 [-1.38, 0.05] | 0.057 | {3 * _p_df2(4.0):.3f} | no |" in markdown
+    assert "| early − rgb | other | 3 | -3.00 [-3.00, -3.00] | < 0.001 | < 0.001 | yes |" in markdown
+    assert "Holm's step-down adjusted p over their m = 5 p-values" in markdown
+    assert "## Power (Δ t_rel (%), target 95 % half-width 1.5)" in markdown
+    assert "| mlf − rgb | 3 | -2.00 | 1.00 | 2.12 | 5 | 11 |" in markdown
+    assert "| early | 4 | 1 | 25 % | 9.00 [4.03, 13.97] | 10.00 [7.00, ∞] |" in markdown
+    assert "| late | 1 | 1 | 100 % | — | ∞ (n=1) |" in markdown
+    assert "## What the intervals cover" in markdown and "do not cover" in markdown
+    assert markdown.index("## Paired differences") < markdown.index("## Primary comparison") \
+        < markdown.index("## RPE by camera condition")

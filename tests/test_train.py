@@ -373,7 +373,8 @@ def test_resume_interrupted_takes_only_a_last_checkpoint_of_the_same_config(tiny
     assert interrupted_checkpoint(cfg) is None  # nothing there
     write_resolved_config(tmp_path, cfg)
     (tmp_path / "checkpoints").mkdir()
-    (tmp_path / "checkpoints" / "last.ckpt").write_bytes(b"")
+    torch.save({"state_dict": {}, "optimizer_states": [], "loops": {}, "global_step": 0},
+               tmp_path / "checkpoints" / "last.ckpt")  # a readable resume point (an empty file is refused)
     assert interrupted_checkpoint(cfg) == tmp_path / "checkpoints" / "last.ckpt"
     assert interrupted_checkpoint(compose_train([*base, "seed=1"], run_dir=tmp_path)) is None  # another config
     assert interrupted_checkpoint(compose_train([*base, "resume_interrupted=false"], run_dir=tmp_path)) is None

@@ -2,7 +2,7 @@
 model_checkpoint:
   # the model selected on validation: lowest average of model.select_on (t_rel by default) over the
   # validation sequences
-  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  _target_: fusionvo.callbacks.AtomicModelCheckpoint   # Lightning's, written beside the target and renamed
   dirpath: ${paths.output_dir}/checkpoints
   filename: best
   monitor: val/${model.select_on}_avg
@@ -15,8 +15,8 @@ model_checkpoint:
   # weights (+ the fusionvo meta) only: a third of a full checkpoint; resuming uses last.ckpt
   save_weights_only: true
 last_checkpoint:
-  # the resume point (ckpt_path=<run_dir>/checkpoints/last.ckpt): every N optimiser steps, so a
-  # run killed mid-epoch loses at most N steps, and once more when training ends
+  # the resume point (ckpt_path=<run_dir>/checkpoints/last.ckpt): every N optimiser steps, at the end,
+  # and on Ctrl-C / SIGTERM; the file it replaces is kept as last.prev.ckpt
   _target_: fusionvo.callbacks.LastCheckpoint
   dirpath: ${paths.output_dir}/checkpoints
   every_n_train_steps: 100

@@ -52,9 +52,21 @@ depth_init: null
 # ResNet trunk of the variant takes its encoder (conv1 spread over the trunk's frames), a regressor
 # of the same shape its weights; null: a fresh pose net.
 pose_init: null
+# What pose_init starts: all (every trunk, and the regressors of the start's shape: rgb, depth, early,
+# late, mlf, attention) or trunks (the trunks only, every regressor and fusion layer fresh: the one rule
+# every row can follow, the study's controlled design; fusionvo.controlled.load_pose_start says why).
+pose_init_parts: all
 # No gradient into the depth net for this many first steps: from a depth start, the untrained pose
 # net's first poses would otherwise undo it.
 depth_frozen_steps: 0
+# Keep the depth net as it starts (depth_init) for the whole run: batch norm in eval mode, no gradient,
+# weights and statistics unchanged (the study's controlled design). Its disparities are those of the
+# un-jittered frames (flipped ones included): the colour jitter reaches only the pose net, for every row.
+freeze_depth: false
+# With freeze_depth: its training disparities (every loss scale, each frame as read and flipped; 446 MiB
+# at 64x192 on the default synthetic set) are computed once, kept in memory and in disparities/ beside
+# depth_init, when they take at most this many MiB; else (192x640: 1.31 MB a frame) it runs on the fly.
+disparity_cache_mib: 1024
 # torch.compile of the training step's calls: false, true (depth_net, pose_net and loss) or a list
 # of those names; validation and test run the plain modules. The first step then takes the compile
 # time (logged). Measured: benchmarks/train_throughput.py --compile, experiments/results/.

@@ -6,9 +6,11 @@
 name: fusion_study
 # What every job runs: python -m fusionvo.train -m experiment=<experiment> variant=<row> seed=<seed>.
 experiment: fusion_study
-# joint: every job trains its depth net (from the start) together with its pose net. A controlled
-# design, one frozen depth net shared by every row, is reserved and refused until it exists.
-design: joint
+# controlled: every row asks its fusion question of one depth net, the start's, frozen for the whole
+# job (model.freeze_depth=true: eval-mode batch norm, no gradient; its training disparities computed once,
+# of the un-jittered frames, and kept beside the start: fusionvo.controlled). joint: every job trains its
+# depth net (from the start) together with its pose net, so each row infers a depth of its own.
+design: controlled
 # The commit whose code and configs train every job (a git worktree under logs/study/worktrees/<sha>),
 # so a study spread over several checkouts trains one code; null: this checkout as it is.
 commit: null
@@ -21,11 +23,14 @@ start:
   # A checkpoint file to start from instead of the cached pretraining (relative to the checkout).
   checkpoint: null
 
-# From the start, the depth net is held for this many first steps: the untrained pose net's first poses
-# otherwise undo it (mlf: test abs_rel 0.279 without, 0.205 with; experiments/results/depth_start_cpu.md).
+# joint only: from the start, the depth net is held for this many first steps: the untrained pose net's
+# first poses otherwise undo it (mlf: test abs_rel 0.279 without, 0.205 with; experiments/results/depth_start_cpu.md).
 depth_frozen_steps: 200
-# none: fresh pose nets; start: every pose net's trunks from the start's rgb pose net (model.pose_init).
-pose_init: none
+# How the pose nets start (model.pose_init): none: fresh; start: every trunk, and each regressor of the
+# rgb net's shape (not middle's), from the start's rgb pose net; trunks: the trunks alone, every regressor
+# and fusion layer fresh, the one rule every row can follow (controlled allows none and trunks).
+# null: the design's own (joint: none, controlled: trunks).
+pose_init: null
 
 # The report's rows, one conf/variant/ option each: the paper's six, cross-attention (the seventh
 # strategy), mlf without channel exchange, and two oracle rows fed the true depth.

@@ -517,10 +517,10 @@ def export_checkpoint(ckpt: str | Path, out: str | Path | None = None, fmt: str 
     if fmt == "onnx":
         _require("onnx", "onnxscript", *(("onnxruntime",) if verify else ()))
     ckpt = Path(ckpt)
-    out = check_out_dir(default_out_dir(ckpt) if out is None else out)
-    depth_net, pose_net, meta = load_nets(ckpt, allow_import)
+    depth_net, pose_net, meta = load_nets(ckpt, allow_import)  # before out is made: a bad ckpt leaves nothing
     if "image_size" not in meta:
         raise ValueError(f"{ckpt}: checkpoint meta has no 'image_size' [H, W]")
+    out = check_out_dir(default_out_dir(ckpt) if out is None else out)
     return [export_graph(kind, depth_net, pose_net, meta, out / f"{kind}{SUFFIXES[fmt]}", fmt, batch, verify,
                          tolerance, opset, ckpt.name, threads) for kind in nets]
 

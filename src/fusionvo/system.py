@@ -20,7 +20,8 @@ import lightning.pytorch as pl
 import torch
 from torch import nn
 
-from fusionvo.checkpoint import EMA_KEY, load_depth_init, load_pose_init, nets_meta
+from fusionvo.checkpoint import EMA_KEY, load_depth_init, nets_meta
+from fusionvo.controlled import attach_disparity_cache, freeze_depth_net, load_pose_start
 from fusionvo.evaluation_steps import SELECT_KEYS, EvaluationSteps
 from fusionvo.geometry import DEPTH_RANGE, pose_vec_to_mat
 from fusionvo.inference import infer_pairs, oracle_disparity, true_depth
@@ -61,8 +62,10 @@ class FusionVOSystem(EvaluationSteps, pl.LightningModule):
             depth at the depth net's scale, :func:`fusionvo.inference.oracle_disparity`; needs
             ``data.train_depth=true``): what the depth stream gets.
         depth_init: a checkpoint whose depth-net weights start the depth net (the study's shared start).
-        pose_init: a checkpoint whose RGB pose net starts the pose net's trunks (and a regressor of the same
-            shape): :func:`fusionvo.checkpoint.load_pose_init`; e.g. the depth start, whose pose net is ``rgb``.
+        pose_init: a checkpoint whose RGB pose net starts the pose net's ``pose_init_parts``: ``all`` (trunks and
+            regressors of its shape) or ``trunks`` (:func:`fusionvo.controlled.load_pose_start`).
+        freeze_depth: the depth net stays as it starts (eval-mode BN, no gradient); training steps take its
+            disparities of the un-jittered frames from a cache (≤ ``disparity_cache_mib`` MiB) or run it on them.
         depth_frozen_steps: no gradient into the depth net for this many first steps: from a depth start
             the untrained pose net's first poses otherwise undo it (val abs_rel 0.158 -> 0.57 in 139 steps).
         ema_decay: validate, select and test an EMA of the weights with this decay
@@ -82,7 +85,8 @@ class FusionVOSystem(EvaluationSteps, pl.LightningModule):
         self, depth_net: nn.Module, pose_net: nn.Module, loss: SelfSupervisedLoss, optimizer: OptimizerFactory,
         scheduler: SchedulerFactory | None = None, scheduler_interval: str = "epoch", detach_pose_disp: bool = False,
         pose_lr_scale: float = 1.0, exchange_lr_scale: float | None = None, depth_source: str = "predicted",
-        depth_init: str | Path | None = None, pose_init: str | Path | None = None, depth_frozen_steps: int = 0, compile: bool | Sequence[str] = False,
+        depth_init: str | Path | None = None, pose_init: str | Path | None = None, depth_frozen_steps: int = 0,
+        pose_init_parts: str = "all", freeze_depth: bool = False, disparity_cache_mib: float = 1024.0, compile: bool | Sequence[str] = False,
         channels_last: bool = True, ema_decay: float | None = None, select_on: str = "t_rel", fusion: str = "mlf",
         checkpoint_meta: dict[str, Any] | None = None, min_depth: float = DEPTH_RANGE[0], max_depth: float = DEPTH_RANGE[1],
         alignment: str = "7dof", force_nan_steps: Sequence[int] = (),
@@ -95,12 +99,14 @@ class FusionVOSystem(EvaluationSteps, pl.LightningModule):
         expect_number("model.ema_decay", ema_decay, low=0, high=1, low_open=True, high_open=True, optional=True)
         expect_int("model.depth_frozen_steps", depth_frozen_steps, minimum=0)
         expect_lr_scales(pose_lr_scale, exchange_lr_scale)
+        expect_number("model.disparity_cache_mib", disparity_cache_mib, low=0)
         expect_depth_range(min_depth, max_depth)
         compile_targets = _compile_targets(compile)
         if depth_init is not None:
             load_depth_init(depth_net, depth_init, (min_depth, max_depth))
-        if pose_init is not None:
-            load_pose_init(pose_net, pose_init, (min_depth, max_depth))
+        load_pose_start(pose_net, pose_init, pose_init_parts, (min_depth, max_depth))  # None: a fresh pose net
+        if freeze_depth:
+            freeze_depth_net(depth_net)
         self.save_hyperparameters(ignore=["depth_net", "pose_net", "loss", "optimizer", "scheduler"])
         if channels_last:  # in place: the Parameter objects stay, so optimisers and checkpoints are unaffected
             depth_net.to(memory_format=torch.channels_last)
@@ -184,12 +190,28 @@ class FusionVOSystem(EvaluationSteps, pl.LightningModule):
 
     # -------------------------------------------------------------- training
 
+    def train(self, mode: bool = True) -> FusionVOSystem:
+        super().train(mode)
+        self.depth_net.train(mode and not self.hparams.get("freeze_depth"))  # frozen: BN on the start's statistics
+        return self
+
+    def on_train_start(self) -> None:
+        if self.hparams.freeze_depth:
+            attach_disparity_cache(self.trainer.datamodule, self.depth_net, self.loss.num_scales,
+                                   self.hparams.disparity_cache_mib, self.hparams.depth_init)
+
+    def training_disparities(self, batch: dict[str, Any]) -> list[torch.Tensor]:
+        """Per scale ``(B, 3, 1, H/2^s, W/2^s)``: the frozen net's (cached, else of ``frames``) or of ``frames_aug``."""
+        if "disparities" in batch or self.hparams.freeze_depth:
+            with torch.no_grad():
+                return batch.get("disparities") or self.predict_disparities(batch["frames"])
+        disps = self.predict_disparities(batch["frames_aug"])
+        return [d.detach() for d in disps] if self.global_step < self.hparams.depth_frozen_steps else disps
+
     def training_step(self, batch: dict[str, Any], batch_idx: int) -> dict[str, Any] | None:
         frames, frames_aug = batch["frames"], batch["frames_aug"]  # (B, 3, 3, H, W): t−1, t, t+1
         b = frames.shape[0]
-        disps = self.predict_disparities(frames_aug)
-        if self.global_step < self.hparams.depth_frozen_steps:
-            disps = [d.detach() for d in disps]
+        disps = self.training_disparities(batch)
         poses = self.snippet_poses(batch, disps[0])
         pyramid = batch.get("pyramid")
         out: LossOutput = self._train_call("loss")(

@@ -2,8 +2,9 @@
 
 Batches (docs/architecture.md, "data"):
 
-* train: ``frames`` (B, 3, 3, H, W) un-augmented (t−1, t, t+1); ``frames_aug`` the network input;
-  ``K`` (B, 3, 3); ``seq``; ``seq_id``; ``index``; ``pyramid`` (4 × (B, 3, 3, H/2^s, W/2^s)).
+* train: ``frames`` (B, 3, 3, H, W) un-jittered (t−1, t, t+1; flipped where ``flipped``); ``frames_aug``
+  the network input; ``K`` (B, 3, 3); ``seq``; ``seq_id``; ``index``; ``pyramid`` (4 × (B, 3, 3, H/2^s, W/2^s));
+  with a frozen depth net's cache ``disparities`` (per loss scale (B, 3, 1, H/2^s, W/2^s)).
   ``frames_aug`` and ``pyramid`` are added on the device by :meth:`KittiOdometryDataModule.on_after_batch_transfer`.
 * val/test: ``frames`` (B, 2, 3, H, W) = (t, t+1); ``K``; ``seq``; ``seq_id``; ``index``;
   ``depth_gt`` (B, 1, H, W) when every sequence of the split has depth.
@@ -16,9 +17,10 @@ from __future__ import annotations
 import json
 import logging
 import os
+import signal
 import time
 import warnings
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from functools import partial
 from pathlib import Path
@@ -125,6 +127,10 @@ def _init_worker(worker_id: int, rank: int) -> None:
     # (No cv2.setNumThreads here: after a fork it deadlocks once the parent has used OpenCV's pool.)
     if int(os.environ.get("PL_SEED_WORKERS", 0)):
         pl_worker_init_function(worker_id, rank=rank)
+    # Ctrl-C / SIGTERM to the process group is the trainer's to handle (a last save, then stop): a
+    # worker killed by it first would end the fit without that save
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
 class KittiOdometryDataModule(L.LightningDataModule):
@@ -207,6 +213,9 @@ class KittiOdometryDataModule(L.LightningDataModule):
         self._readers: dict[str, FrameReader] = {}  # by sequence name, shared between splits
         self._split_readers: dict[str, list[FrameReader]] = {}
         self._train_sampler: SnippetSampler | None = None
+        # batch -> per scale (B, 3, 1, H/2^s, W/2^s) disparities of its snippets: a frozen depth net's
+        # cache (fusionvo.controlled.attach_disparity_cache); None: the model computes them
+        self.train_disparities: Callable[[dict], list[torch.Tensor]] | None = None
 
     # ----------------------------------------------------------------------------------- splits
     def split_names(self, split: str) -> list[str]:
@@ -341,9 +350,12 @@ class KittiOdometryDataModule(L.LightningDataModule):
                 reader.fill_cache(depth, threads=max(2, self.num_workers), advance=lambda n: progress.advance(task, n))
 
     def on_after_batch_transfer(self, batch: Any, dataloader_idx: int) -> Any:
-        """Finish train batches on the device: colour jitter (``frames_aug``) and the pyramid."""
+        """Finish train batches on the device: colour jitter (``frames_aug``), the pyramid and, with a
+        frozen depth net's cache, ``disparities`` (per scale ``(B, 3, 1, H/2^s, W/2^s)``)."""
         if isinstance(batch, dict) and "color_jitter" in batch:
             batch = finish_train_batch(batch, self.num_scales)
+            if self.train_disparities is not None:
+                batch["disparities"] = self.train_disparities(batch)
             if self._train_sampler is not None:
                 self._train_sampler.consumed += len(batch["index"])
         return batch

@@ -15,6 +15,9 @@ The numbers follow the KITTI devkit and the widely used Python evaluation of it
    over all sub-sequences of all lengths (t_rel in %, r_rel in deg / 100 m).
 4. ATE: RMSE of the aligned positions. RPE: mean translation (m) and rotation (deg) of
    ``(G_t^-1 G_{t+1})^-1 (P_t^-1 P_{t+1})`` over consecutive frames.
+5. Snippet ATE (SfMLearner / Monodepth2's pose metric, :func:`snippet_ate`): mean ± std over every
+   window of 5 consecutive frames of ``sqrt(sum ||s p_k - g_k||^2) / 5``, both trajectories re-based
+   to the window's first frame and ``s`` the window's least-squares scale; independent of ``alignment``.
 
 A prediction may hold only some frames (``frame_ids``): alignment, ATE and RPE then use the frames
 it holds (RPE the pairs t, t+1 both held), the travelled distance comes from the full ground
@@ -46,6 +49,7 @@ __all__ = [
     "average_summaries",
     "kitti_odometry_metrics",
     "rotation_angle",
+    "snippet_ate",
     "travelled_distance",
     "umeyama",
 ]
@@ -56,7 +60,9 @@ ALIGNMENTS: tuple[str, ...] = ("none", "scale", "6dof", "7dof")
 ODOMETRY_KEYS: tuple[str, ...] = ("t_rel", "r_rel", "ate_rmse", "rpe_trans", "rpe_rot")
 SEGMENT_LENGTHS: tuple[int, ...] = (100, 200, 300, 400, 500, 600, 700, 800)
 SEGMENT_STEP = 10  # start a sub-sequence every 10th frame, as the devkit does
-SUMMARY_KEYS: tuple[str, ...] = ("t_rel", "r_rel", "ate_rmse", "rpe_trans", "rpe_rot")
+SNIPPET_LENGTH = 5  # frames per snippet of the snippet ATE (SfMLearner's, Monodepth2's)
+SUMMARY_KEYS: tuple[str, ...] = ("t_rel", "r_rel", "ate_rmse", "rpe_trans", "rpe_rot", "snippet_ate_mean",
+                                 "snippet_ate_std")
 _RAD_PER_M_TO_DEG_PER_100M = 180.0 / np.pi * 100.0
 
 
@@ -79,6 +85,10 @@ class OdometryResult:
         rpe_rot_per_frame: ``(K,)`` rotation error of each pair, deg.
         num_segments: number of sub-sequences behind t_rel / r_rel.
         scale: the scale applied to the prediction by the alignment (1 for none / 6dof).
+        snippet_ate_mean: mean over the 5-frame snippets of :func:`snippet_ate`, m (NaN: no snippet).
+        snippet_ate_std: their standard deviation (ddof 0, as the papers report it), m.
+        snippet_frame_ids: ``(S,)`` first frame of each snippet (all its 5 frames held).
+        snippet_ate_per_snippet: ``(S,)`` the error of each snippet, m.
     """
 
     t_rel: float
@@ -96,6 +106,10 @@ class OdometryResult:
     num_segments: int
     scale: float = 1.0
     alignment: str = field(default="7dof")
+    snippet_ate_mean: float = float("nan")
+    snippet_ate_std: float = float("nan")
+    snippet_frame_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    snippet_ate_per_snippet: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def aligned_in_sequence_frame(self, gt_poses: np.ndarray) -> np.ndarray:
         """``aligned`` moved from the first held frame's coordinates to frame 0's (where every figure
@@ -110,7 +124,8 @@ class OdometryResult:
         return rebase(as_homogeneous(gt_poses))[int(self.frame_ids[0])] @ self.aligned
 
     def summary(self) -> dict[str, float]:
-        """The five headline numbers ``{t_rel, r_rel, ate_rmse, rpe_trans, rpe_rot}`` as floats."""
+        """The headline numbers ``{t_rel, r_rel, ate_rmse, rpe_trans, rpe_rot, snippet_ate_mean,
+        snippet_ate_std}`` (:data:`SUMMARY_KEYS`) as floats."""
         return {key: float(getattr(self, key)) for key in SUMMARY_KEYS}
 
 
@@ -197,6 +212,60 @@ def align_trajectory(pred: np.ndarray, gt: np.ndarray, alignment: str = "7dof") 
     rigid = np.eye(4)
     rigid[:3, :3], rigid[:3, 3] = R, t
     return rigid @ aligned, scale
+
+
+def snippet_ate(
+    pred: np.ndarray, gt: np.ndarray, length: int = SNIPPET_LENGTH, starts: np.ndarray | None = None
+) -> np.ndarray:
+    """Snippet ATE, the pose metric of SfMLearner (Zhou et al. 2017) that Monodepth2 reports: one error
+    per window of ``length`` consecutive frames.
+
+    For the window of frames ``i .. i+n-1`` (``n = length``), positions ``g_k`` and ``p_k`` are the
+    translations of ``G_i^-1 G_{i+k}`` and ``P_i^-1 P_{i+k}`` (the camera-to-world poses re-based to the
+    window's first frame, so ``g_0 = p_0 = 0``), the prediction's scale is the least-squares
+    ``s = sum_k <g_k, p_k> / sum_k <p_k, p_k>`` (0 for a window whose prediction does not move), and
+
+        error_i = sqrt(sum_{k=0}^{n-1} ||s p_k - g_k||^2) / n
+
+    with the first (zero) frame counted in ``n``. This is the published definition, not a root mean
+    square (that would divide inside the square root: ``sqrt(sum / n)``); it is kept so the numbers sit
+    beside the papers'. Monodepth2's script differs in two details: it also scores the shorter windows at
+    the sequence's end, and it chains the inverted relative motions (its positions are those of
+    ``M_i^-1 M_{i+1}^-1 ...``, not of ``P_i^-1 P_{i+k}``); for forward driving both are close.
+
+    Args:
+        pred: ``(N, 4, 4)`` predicted camera-to-world poses (any common origin and scale).
+        gt: ``(N, 4, 4)`` ground-truth poses of the same frames.
+        length: frames per window (5).
+        starts: ``(S,)`` first rows of the windows to score (default every ``i = 0 .. N - length``,
+            consecutive windows overlapping by ``length - 1`` frames).
+
+    Returns:
+        ``(S,)`` float64 errors, m (empty when ``N < length``).
+
+    Example:
+        >>> import numpy as np
+        >>> gt = np.tile(np.eye(4), (6, 1, 1)); gt[:, 2, 3] = np.arange(6.0)
+        >>> pred = gt.copy(); pred[:, :3, 3] *= 3.0
+        >>> snippet_ate(pred, gt).round(12)
+        array([0., 0.])
+    """
+    if length < 2:
+        raise ValueError(f"snippet length must be >= 2, got {length}")
+    if pred.shape != gt.shape:
+        raise ValueError(f"snippet_ate: prediction {pred.shape} and ground truth {gt.shape} differ in shape")
+    if starts is None:
+        starts = np.arange(max(len(gt) - length + 1, 0))
+    starts = np.asarray(starts, dtype=np.int64)
+    if len(starts) == 0:
+        return np.zeros(0)
+    window = starts[:, None] + np.arange(length)[None, :]  # (S, n) frame rows
+    p = (invert_affine(pred[starts])[:, None] @ pred[window])[..., :3, 3]  # (S, n, 3)
+    g = (invert_affine(gt[starts])[:, None] @ gt[window])[..., :3, 3]
+    norm = np.sum(p * p, axis=(1, 2))
+    scale = np.divide(np.sum(g * p, axis=(1, 2)), norm, out=np.zeros_like(norm), where=norm > 0.0)
+    error = scale[:, None, None] * p - g
+    return np.sqrt(np.sum(error**2, axis=(1, 2))) / length
 
 
 def _check_frame_ids(frame_ids: np.ndarray | None, n_pred: int, n_gt: int) -> np.ndarray:
@@ -327,6 +396,11 @@ def kitti_odometry_metrics(
     rpe_trans = np.linalg.norm(rel_err[:, :3, 3], axis=1)
     rpe_rot = np.degrees(rotation_angle(rel_err))
 
+    # windows of SNIPPET_LENGTH consecutive held frames; the alignment cancels in each window's re-basing
+    span = SNIPPET_LENGTH - 1
+    snippet_rows = np.flatnonzero(ids[span:] - ids[:-span] == span) if len(ids) > span else np.zeros(0, np.int64)
+    snippets = snippet_ate(pred, gt_held, SNIPPET_LENGTH, snippet_rows)
+
     return OdometryResult(
         t_rel=t_rel,
         r_rel=r_rel,
@@ -343,6 +417,10 @@ def kitti_odometry_metrics(
         num_segments=len(seg_length),
         scale=scale,
         alignment=alignment,
+        snippet_ate_mean=float(snippets.mean()) if len(snippets) else float("nan"),
+        snippet_ate_std=float(snippets.std()) if len(snippets) else float("nan"),
+        snippet_frame_ids=ids[snippet_rows],
+        snippet_ate_per_snippet=snippets,
     )
 
 
@@ -350,7 +428,8 @@ def average_summaries(summaries: Sequence[dict[str, float]]) -> dict[str, float]
     """Mean over sequences of each headline number (the "average" row of the paper's tables).
 
     Args:
-        summaries: one ``{t_rel, r_rel, ate_rmse, rpe_trans, rpe_rot}`` dict per sequence.
+        summaries: one :meth:`OdometryResult.summary` dict per sequence (every :data:`SUMMARY_KEYS`);
+            ``snippet_ate_std`` averages the sequences' standard deviations.
     """
     if not summaries:
         raise ValueError("no sequences to average")

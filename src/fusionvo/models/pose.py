@@ -441,6 +441,12 @@ def start_from_rgb_pose(
     RGB) and further frames get zeros (:func:`load_trunk_state`): the RGB stream of late / middle, the
     shared convs of mlf and early fusion's RGB half start as the RGB net; a regressor whose input differs
     (middle's, after its embeddings) stays fresh.
+
+    So rgb, early and attention start with the RGB net's output, middle and the others do not. Not every
+    net can: middle reaches its regressor through ``embed_dim`` (256) linear maps of the RGB features,
+    fewer than the RGB regressor's 512 hidden units, and mlf mixes its shared regressor's two outputs by
+    ``softmax(alpha)``, whose depth weight is 0 only at ``-inf``, where it no longer learns. The controlled
+    design's one rule for every row is therefore the trunks alone (:func:`fusionvo.controlled.load_pose_start`).
     """
     started = []
     for name, module in net.named_modules():

@@ -10,6 +10,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from fusionvo.report.figures import plot_condition_errors, plot_trajectories
+from fusionvo.report.heldout import heldout_table
 from fusionvo.report.records import collect_runs
 from fusionvo.report.render import print_table, write_report
 from fusionvo.report.table import build_table
@@ -41,7 +42,7 @@ def make_report(
                                                       figure_variants, gt_dir, alignment)
         table.notes.extend([*warnings, *more])
     paths = write_report(table, directory, decimals, plot_paths, title=f"Fusion study: {Path(directory).name}",
-                         figure=(figure, caption) if figure is not None else None)
+                         figure=(figure, caption) if figure is not None else None, heldout=heldout_table(runs))
     plot_paths += [figure] if figure is not None else []
     if not quiet:
         print_table(table, title=str(directory), decimals=decimals)

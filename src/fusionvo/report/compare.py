@@ -1,14 +1,24 @@
-"""What a study resolves: paired differences between rows, and the RPE per camera condition.
+"""What a study resolves: paired differences between rows, the primary comparison and the Holm-adjusted
+others, the collapsed runs of each row, and the RPE per camera condition.
 
 Pure, like :mod:`fusionvo.report.table`: a :class:`ReportTable` in, comparisons out.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from fusionvo.report.records import AVERAGE, JobRun
-from fusionvo.report.stats import PairedDifference, mean_interval, paired_difference
+from fusionvo.report.stats import (
+    Median,
+    PairedDifference,
+    bootstrap_median,
+    holm,
+    mean_interval,
+    paired_difference,
+)
 from fusionvo.report.table import BASELINE_LABEL, Cell, ReportTable, Row
 
 REFERENCE = "rgb"
@@ -22,6 +32,9 @@ DIFFERENCE_METRICS: tuple[tuple[str, str], ...] = (
     ("ate_rmse", "Δ RMSE (m)"), ("t_rel", "Δ t_rel (%)"), ("r_rel", "Δ r_rel (deg/100m)"),
     ("rpe_trans", "Δ RPE t (m)"), ("rpe_rot", "Δ RPE r (deg)"), ("abs_rel", "Δ depth abs_rel"),
 )
+# declared in advance: (variant row label, reference row label, metric); tested at ALPHA without correction
+PRIMARY: tuple[str, str, str] = ("mlf", "rgb", "t_rel")
+ALPHA = 0.05
 CONDITION_ORDER: tuple[str, ...] = ("normal", "overexposed", "low_light", "repetitive")
 CONDITION_METRICS: tuple[tuple[str, str], ...] = (("rpe_trans", "RPE t (m)"), ("rpe_rot", "RPE r (deg)"))
 
@@ -80,6 +93,106 @@ def comparisons(table: ReportTable) -> list[Comparison]:
             reference = by_name.get((name, params)) if name is not None else None
             if reference is not None and reference is not row:
                 found.append(compare_rows(row, reference))
+    return found
+
+
+@dataclass(frozen=True)
+class Resolution:
+    """One comparison's paired t-test on a metric: raw p, Holm-adjusted p (None for the primary and for
+    n < 2) and whether it is resolved (the p that applies below alpha)."""
+
+    comparison: Comparison
+    difference: PairedDifference
+    primary: bool
+    p: float | None
+    p_holm: float | None
+    resolved: bool
+
+
+def resolve_comparisons(found: Sequence[Comparison], primary: tuple[str, str, str] = PRIMARY,
+                       alpha: float = ALPHA) -> list[Resolution]:
+    """The primary comparison first (its raw p), then the others with Holm's p over their family.
+
+    ``primary`` = (variant label, reference label, metric): every comparison is tested on that metric; the
+    family is the others with a p-value (n ≥ 2), m of them. Example: p = 0.01, 0.04, 0.03, 0.005 for
+    four others give Holm p = 0.03, 0.06, 0.06, 0.02: two resolved at 0.05.
+    """
+    variant, reference, metric = primary
+    measured = [(c, c.differences[metric]) for c in found if metric in c.differences]
+    is_primary = [c.variant.label == variant and c.reference.label == reference for c, _ in measured]
+    family = [i for i, (_, d) in enumerate(measured) if not is_primary[i] and d.p_value is not None]
+    adjusted = dict(zip(family, holm([measured[i][1].p_value for i in family])))
+    rows = []
+    for i, (comparison, difference) in enumerate(measured):
+        p = difference.p_value
+        applies = p if is_primary[i] else adjusted.get(i)
+        resolved = applies is not None and applies < alpha
+        rows.append(Resolution(comparison, difference, is_primary[i], p, adjusted.get(i), resolved))
+    return sorted(rows, key=lambda t: not t.primary)
+
+
+@dataclass(frozen=True)
+class Collapses:
+    """A row's jobs (its runs and its failed jobs), how many collapsed, the mean over its runs and the median
+    over every job (a collapsed job without a finite value counting as +∞)."""
+
+    label: str
+    jobs: int
+    collapsed: int
+    mean: Cell | None
+    median: Median
+
+    @property
+    def rate(self) -> float:
+        return self.collapsed / self.jobs
+
+
+def _average(block: dict[str, dict[str, float]], metric: str) -> float | None:
+    """A block's test-average value, else the mean over its sequences (None when one lacks it)."""
+    if metric in block.get(AVERAGE, {}):
+        return block[AVERAGE][metric]
+    values = [v.get(metric) for seq, v in block.items() if seq != AVERAGE]
+    return math.fsum(values) / len(values) if values and None not in values else None
+
+
+def is_collapsed(run: JobRun, bar: float | None, metric: str = "t_rel") -> bool:
+    """Whether a job collapsed: it failed, or its test-average ``metric`` is not finite or ≥ ``bar``.
+
+    ``bar``: the straight-motion baseline's value on the same sequences (None: none known). Example: t_rel
+    47.0 against straight motion's 46.8 collapsed (worse than driving straight on); 15.0 did not.
+    """
+    value = _average(run.test, metric) if run.status == "ok" else None
+    return value is None or not math.isfinite(value) or (bar is not None and value >= bar)
+
+
+def _failed_label(row: Row) -> str:
+    """``mlf (lr=1, seed=2) [job 3]`` → ``mlf (lr=1)``: the row its job would have joined."""
+    label, seed = row.label.rsplit(" [job ", 1)[0], row.params.get("seed")
+    return label.replace(f", seed={seed})", ")").replace(f" (seed={seed})", "")
+
+
+def collapse_table(table: ReportTable, metric: str = "t_rel") -> list[Collapses]:
+    """Per variant row (and per variant whose every job failed): jobs, collapsed jobs, mean, median.
+
+    A collapsed run stays in its row: the mean is the table's cell (its runs); the median and its
+    bootstrap interval run over every job, a collapsed one without a finite value counting as +∞.
+    """
+    table_bar = next((r.cells[f"avg_{metric}"].mean for r in table.rows
+                      if r.kind == "baseline" and f"avg_{metric}" in r.cells), None)
+    groups: dict[tuple[str, tuple], tuple[str, Row | None, list[JobRun]]] = {
+        (row.fusion, tuple(sorted(row.params.items()))): (row.label, row, list(row.runs))
+        for row in table.rows if row.kind == "variant"}
+    for row in (r for r in table.rows if r.kind == "failed"):
+        key = (row.fusion, tuple(sorted((k, v) for k, v in row.params.items() if k != "seed")))
+        groups.setdefault(key, (_failed_label(row), None, []))[2].extend(row.runs)
+    found = []
+    for label, row, runs in groups.values():
+        bars = [(_average(run.baseline, metric) if run.baseline else None) for run in runs]
+        collapsed = sum(is_collapsed(run, table_bar if bar is None else bar, metric) for run, bar in zip(runs, bars))
+        raw = [_average(run.test, metric) if run.status == "ok" else None for run in runs]
+        values = [v if v is not None and math.isfinite(v) else math.inf for v in raw]
+        cell = row.cells.get(f"avg_{metric}") if row is not None else None
+        found.append(Collapses(label, len(runs), collapsed, cell, bootstrap_median(values)))
     return found
 
 

@@ -125,7 +125,7 @@ def _seed_of(metrics: dict[str, Any], config: DictConfig | None, overrides: dict
     return None
 
 
-def _metric_block(raw: Any, path: Path, name: str) -> dict[str, dict[str, float]]:
+def metric_block(raw: Any, path: Path, name: str) -> dict[str, dict[str, float]]:
     """Validate a ``{"09": {"t_rel": ..}, ..., "average": {..}}`` block of metrics.json."""
     if raw is None:
         return {}
@@ -142,7 +142,7 @@ def _metric_block(raw: Any, path: Path, name: str) -> dict[str, dict[str, float]
     return block
 
 
-def _condition_block(raw: Any) -> ConditionBlock:
+def condition_block(raw: Any) -> ConditionBlock:
     """``test_conditions`` as ``{seq: {condition: {metric: float}}}``; {} when absent or malformed."""
     if not isinstance(raw, dict):
         return {}
@@ -189,8 +189,8 @@ def read_job(job_dir: Path) -> JobRun:
     baseline: dict[str, dict[str, float]] = {}
     if status == "ok":
         recorded = str(metrics.get("status", "ok"))
-        test = _metric_block(metrics.get("test"), metrics_path, "test")
-        baseline = _metric_block(metrics.get("baseline_straight"), metrics_path, "baseline_straight")
+        test = metric_block(metrics.get("test"), metrics_path, "test")
+        baseline = metric_block(metrics.get("baseline_straight"), metrics_path, "baseline_straight")
         if recorded != "ok":
             status, error = "failed", _first_line(metrics.get("error"))
             if recorded != "failed":
@@ -211,8 +211,8 @@ def read_job(job_dir: Path) -> JobRun:
         dirty=provenance.get("dirty") if isinstance(provenance.get("dirty"), bool) else None,
         code_digest=provenance.get("code_digest") if isinstance(provenance.get("code_digest"), str) else None,
         machine=_machine(provenance.get("hardware")),
-        conditions=_condition_block(metrics.get("test_conditions")) if status == "ok" else {},
-        baseline_conditions=_condition_block(metrics.get("baseline_straight_conditions")),
+        conditions=condition_block(metrics.get("test_conditions")) if status == "ok" else {},
+        baseline_conditions=condition_block(metrics.get("baseline_straight_conditions")),
         run_values=run_values,
         depth_init=metrics.get("depth_init") if isinstance(metrics.get("depth_init"), str) else None,
         job_dir=job_dir,

@@ -180,10 +180,12 @@ def write_report(
     plots: Sequence[Path] = (),
     title: str = "Fusion study",
     figure: tuple[Path, str] | None = None,
+    heldout: ReportTable | None = None,
 ) -> dict[str, Path]:
     """Write ``report.md`` (tables, methods, plot links) and ``report.csv`` into ``out_dir``.
 
-    ``figure``: the per-frame error figure and its caption, shown under the condition table.
+    ``figure``: the per-frame error figure and its caption, shown under the condition table. ``heldout``:
+    the held-out protocol's table (:mod:`fusionvo.report.heldout`), where the primary comparison is made.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -208,6 +210,16 @@ def write_report(
     if found:
         parts += ["## Paired differences\n", differences_markdown(found, decimals)]
     parts.append(METHODS)
+    from fusionvo.report.power import study_sections  # imports this module's formatting
+    primary_table, primary_found = table, found
+    if heldout is not None:
+        held = primary_found = comparisons(heldout)
+        primary_table = heldout
+        parts += ["## Held-out test (the primary protocol)\n", "Each job's checkpoint on drives nothing was trained, "
+                  "validated or tuned on (heldout.json); the tables above are the test sequences of the training "
+                  "data.\n", to_markdown(heldout, decimals), intervals_markdown(heldout, decimals)]
+        parts += ["### Paired differences (held-out)\n", differences_markdown(held, decimals)] if held else []
+    parts += study_sections(primary_table, primary_found, decimals)
     conditions = conditions_markdown(table, max(decimals, 3))
     if conditions is not None:
         parts += ["## RPE by camera condition (test sequences)\n",

@@ -1,7 +1,10 @@
-"""Intervals over seeds: the t-based confidence interval of a mean and of a paired difference.
+"""Intervals over seeds: the t-based confidence interval of a mean and of a paired difference, the
+paired t-test's p-value, Holm's adjustment of a family of p-values and a bootstrap interval of a median.
 
-Pure Python (no SciPy): the Student-t quantile comes from integrating the density (Simpson's rule)
-and bisecting its distribution function, exact to ~1e-9 for the few degrees of freedom a study has.
+The interval's Student-t quantile is pure Python: integrating the density (Simpson's rule) and
+bisecting its distribution function, exact to ~1e-9 for the few degrees of freedom a study has.
+The p-value's tail probability comes from SciPy where it is installed (the sweep/dev extras) and
+otherwise from the regularized incomplete beta function (its continued fraction).
 """
 
 from __future__ import annotations
@@ -11,7 +14,16 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
+try:  # SciPy's distribution functions where installed; the pure-Python ones below otherwise
+    from scipy import stats as scipy_stats
+except ImportError:  # pragma: no cover - the core install has no SciPy
+    scipy_stats = None
+
 LEVEL = 0.95
+BOOTSTRAP_RESAMPLES = 10_000
+BOOTSTRAP_SEED = 0  # fixed: the same study gives the same report
 
 
 def _t_cdf(x: float, df: int, intervals: int = 4000) -> float:
@@ -74,6 +86,115 @@ def mean_interval(values: Sequence[float], level: float = LEVEL) -> Interval:
     return Interval(mean=mean, std=std, n=n, low=mean - half, high=mean + half)
 
 
+def _beta_fraction(a: float, b: float, x: float) -> float:
+    """The continued fraction of I_x(a, b), terms d_2m = m(b−m)x / ((a+2m−1)(a+2m)) and
+    d_2m+1 = −(a+m)(a+b+m)x / ((a+2m)(a+2m+1)), evaluated by the modified Lentz method."""
+    tiny = 1e-300
+    c, d = 1.0, 1.0 - (a + b) * x / (a + 1)
+    d = 1.0 / (d if abs(d) > tiny else tiny)
+    value = d
+    for m in range(1, 500):
+        for term in (m * (b - m) * x / ((a + 2 * m - 1) * (a + 2 * m)),
+                     -(a + m) * (a + b + m) * x / ((a + 2 * m) * (a + 2 * m + 1))):
+            d = 1.0 + term * d
+            d = 1.0 / (d if abs(d) > tiny else tiny)
+            c = 1.0 + term / c
+            c = c if abs(c) > tiny else tiny
+            value *= c * d
+        if abs(c * d - 1.0) < 1e-15:
+            break
+    return value
+
+
+def _incomplete_beta(a: float, b: float, x: float) -> float:
+    """Regularized incomplete beta I_x(a, b); the fraction converges for x < (a+1)/(a+b+2), else 1 − I_{1−x}(b, a)."""
+    if x <= 0.0 or x >= 1.0:
+        return 0.0 if x <= 0.0 else 1.0
+    if x > (a + 1) / (a + b + 2):
+        return 1.0 - _incomplete_beta(b, a, 1.0 - x)
+    log_front = math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log1p(-x)
+    return math.exp(log_front) * _beta_fraction(a, b, x) / a
+
+
+def t_sf(t: float, df: int) -> float:
+    """P(T > t) for Student's t with ``df`` degrees of freedom: ½·I_{df/(df+t²)}(df/2, ½) for t ≥ 0.
+
+    Example: ``t_sf(2.0, 2)`` = ½ − 2/(2·√6) = 0.0918 (df = 2: P(T ≤ t) = ½ + t/(2·√(2+t²))).
+    """
+    if scipy_stats is not None:
+        return float(scipy_stats.t.sf(t, df))
+    if t < 0:
+        return 1.0 - t_sf(-t, df)
+    return 0.0 if math.isinf(t) else 0.5 * _incomplete_beta(df / 2, 0.5, df / (df + t * t))
+
+
+def paired_t_p(interval: Interval) -> float | None:
+    """Two-sided p of the t-test of mean 0: t = mean / (s/√n), p = 2·P(T_{n−1} > |t|); None for n < 2.
+
+    Example: differences −2, −3, −1 give t = −2√3, p = 1 − |t|/√(2+t²) = 0.0742 (df = 2).
+    With s = 0 the sign is certain: p = 0, or 1 when every difference is 0.
+    """
+    if interval.std is None or interval.n < 2 or not math.isfinite(interval.mean):
+        return None
+    if interval.std == 0.0:
+        return 1.0 if interval.mean == 0.0 else 0.0
+    t = interval.mean / (interval.std / math.sqrt(interval.n))
+    return min(1.0, 2.0 * t_sf(abs(t), interval.n - 1))
+
+
+def holm(p_values: Sequence[float]) -> list[float]:
+    """Holm's step-down adjustment, in the order given.
+
+    With p_(1) ≤ … ≤ p_(m) sorted, the adjusted p_(i) = max_{j ≤ i} min(1, (m − j + 1)·p_(j)); a hypothesis
+    is rejected at family-wise error α when its adjusted p is below α.
+    Example: ``holm([0.01, 0.04, 0.03, 0.005])`` = [0.03, 0.06, 0.06, 0.02]
+    (sorted 0.005, 0.01, 0.03, 0.04 times 4, 3, 2, 1 = 0.02, 0.03, 0.06, 0.04; running max 0.02, 0.03, 0.06, 0.06).
+    """
+    if any(not 0.0 <= p <= 1.0 for p in p_values):  # also NaN
+        raise ValueError(f"holm: p-values must lie in [0, 1], got {list(p_values)}")
+    m = len(p_values)
+    adjusted = [0.0] * m
+    running = 0.0
+    for j, i in enumerate(sorted(range(m), key=lambda k: p_values[k])):  # j = rank − 1
+        running = max(running, min(1.0, (m - j) * p_values[i]))
+        adjusted[i] = running
+    return adjusted
+
+
+@dataclass(frozen=True)
+class Median:
+    """Median of ``n`` values and its percentile-bootstrap interval (``low == high == median`` for n = 1)."""
+
+    median: float
+    low: float
+    high: float
+    n: int
+
+
+def bootstrap_median(values: Sequence[float], level: float = LEVEL, resamples: int = BOOTSTRAP_RESAMPLES,
+                     seed: int = BOOTSTRAP_SEED) -> Median:
+    """The median and its percentile bootstrap interval over ``values`` (+∞ allowed: a worst-possible value).
+
+    Draws ``resamples`` samples of n with replacement (NumPy's generator, seeded: deterministic), takes
+    each one's median and returns the empirical (1−level)/2 and (1+level)/2 quantiles (order statistics
+    ⌈q·B⌉ of the B sorted medians). Example: ``bootstrap_median([1, 2, 3, 4, 5, 6, 7])`` =
+    Median(4, 2, 6, 7): a resample's median is ≤ 1 with probability 0.010 < 0.025, ≤ 2 with 0.108.
+    """
+    x = np.asarray(values, dtype=float)
+    if x.size == 0 or np.isnan(x).any():
+        raise ValueError(f"bootstrap_median: needs values without NaN, got {list(values)}")
+    median = float(np.median(x))
+    if x.size == 1:
+        return Median(median, median, median, 1)
+    rng = np.random.default_rng(seed)
+    medians = np.sort(np.median(x[rng.integers(0, x.size, size=(resamples, x.size))], axis=1))
+
+    def order_statistic(q: float) -> float:
+        return float(medians[max(math.ceil(q * resamples - 1e-9), 1) - 1])
+
+    return Median(median, order_statistic((1 - level) / 2), order_statistic((1 + level) / 2), int(x.size))
+
+
 @dataclass(frozen=True)
 class PairedDifference:
     """``variant − reference`` over the seeds both ran: its interval and the seeds behind it."""
@@ -85,6 +206,11 @@ class PairedDifference:
     def distinguishable(self) -> bool:
         """The interval excludes 0 (with n >= 2)."""
         return not self.interval.contains_zero
+
+    @property
+    def p_value(self) -> float | None:
+        """The paired t-test's two-sided p (:func:`paired_t_p`); below 1 − level exactly when distinguishable."""
+        return paired_t_p(self.interval)
 
 
 def paired_difference(variant: Mapping[int, float], reference: Mapping[int, float],

@@ -5,6 +5,8 @@
 ``experiment=<study.experiment> variant=<row> seed=<seed>``, handed the shared start
 (``model.depth_init``, ``model.depth_frozen_steps``, ``model.pose_init``) and ``study.overrides``;
 the keys the study sets itself are refused among those overrides, so study.json says what ran.
+``design: controlled`` adds ``model.freeze_depth=true`` (:mod:`fusionvo.controlled`) in place of the
+frozen first steps, and its pose start is one rule for every row (``trunks``).
 """
 
 from __future__ import annotations
@@ -18,14 +20,17 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from fusionvo.utils.cli import CONF_DIR
 
-DESIGNS = ("joint",)  # "controlled" (one frozen depth net for every row) is reserved
-POSE_INITS = ("none", "start")
+DESIGNS = ("joint", "controlled")
+POSE_INITS = ("none", "start", "trunks")
+#: The pose start of a design whose ``study.pose_init`` is null; those a design allows.
+DESIGN_POSE_INITS = {"joint": ("none", POSE_INITS), "controlled": ("trunks", ("none", "trunks"))}
 TEST_PROTOCOLS = ("test_split",)
 #: Override keys the study sets from its own keys: given among ``study.overrides`` they are refused.
 STUDY_SET_KEYS = {
     "experiment": "study.experiment", "variant": "study.rows", "seed": "study.seeds",
     "model.depth_init": "study.start", "model.depth_frozen_steps": "study.depth_frozen_steps",
-    "model.pose_init": "study.pose_init", "hydra.sweep.dir": "sweep_dir", "hydra.sweep.subdir": "the job names",
+    "model.pose_init": "study.pose_init", "model.pose_init_parts": "study.pose_init",
+    "model.freeze_depth": "study.design", "hydra.sweep.dir": "sweep_dir", "hydra.sweep.subdir": "the job names",
     "skip_completed": "resume", "skip_failed": "retry_failed", "resume_interrupted": "resume",
 }
 #: Overrides that pick or tune a row: the shared start is the depth net with the RGB pose net whatever
@@ -74,7 +79,8 @@ class Study:
             design=str(raw.get("design")), commit=None if raw.get("commit") is None else str(raw["commit"]),
             start_use=bool(start.get("use", True)), start_experiment=str(start.get("experiment") or ""),
             start_checkpoint=start.get("checkpoint"), depth_frozen_steps=raw.get("depth_frozen_steps"),
-            pose_init=str(raw.get("pose_init") or "none"), rows=tuple(raw.get("rows") or ()),
+            pose_init=str(raw.get("pose_init") or DESIGN_POSE_INITS.get(str(raw.get("design")), ("none",))[0]),
+            rows=tuple(raw.get("rows") or ()),
             seeds=tuple(seeds or ()), overrides=tuple(str(o) for o in overrides),
             test_protocol=str(test.get("protocol")), test_data=test.get("data"),
         )
@@ -86,12 +92,16 @@ class Study:
         if not self.name or "/" in self.name:
             raise ValueError(f"study.name={self.name!r}: expected a folder name")
         if self.design not in DESIGNS:
-            raise ValueError(f"study.design={self.design}: not available; today's design is joint "
-                             f"(every job trains its depth net with its pose net)")
-        if self.pose_init not in POSE_INITS:
-            raise ValueError(f"study.pose_init={self.pose_init}: expected one of {', '.join(POSE_INITS)}")
-        if self.pose_init == "start" and not self.start_use:
-            raise ValueError("study.pose_init=start starts the pose nets from the shared start: "
+            raise ValueError(f"study.design={self.design}: expected one of {', '.join(DESIGNS)}")
+        allowed = DESIGN_POSE_INITS[self.design][1]
+        if self.pose_init not in allowed:  # controlled: one rule for every row (start leaves middle's fresh)
+            raise ValueError(f"study.pose_init={self.pose_init}: with study.design={self.design} expected one "
+                             f"of {', '.join(allowed)}")
+        if self.design == "controlled" and not self.start_use:
+            raise ValueError("study.design=controlled freezes the shared start's depth net: not with "
+                             "study.start.use=false")
+        if self.pose_init != "none" and not self.start_use:
+            raise ValueError(f"study.pose_init={self.pose_init} starts the pose nets from the shared start: "
                              "not with study.start.use=false")
         if not isinstance(self.depth_frozen_steps, int) or self.depth_frozen_steps < 0:
             raise ValueError(f"study.depth_frozen_steps={self.depth_frozen_steps!r}: expected an integer >= 0")
@@ -199,13 +209,14 @@ class Job:
 def job_overrides(study: Study, seed: int, start: str | Path | None, retry_failed: bool = False) -> list[str]:
     """The overrides every job of ``seed`` gets besides its row; ``start``: the start's checkpoint (None:
     fresh depth nets). ``study.overrides`` come last."""
-    started = [f"model.depth_init={start}", f"model.depth_frozen_steps={study.depth_frozen_steps}"] \
-        if start is not None else []
+    frozen = ["model.freeze_depth=true"] if study.design == "controlled" else \
+        [f"model.depth_frozen_steps={study.depth_frozen_steps}"]
+    started = [f"model.depth_init={start}", *frozen] if start is not None else []
+    posed = [f"model.pose_init={start}", *(["model.pose_init_parts=trunks"] if study.pose_init == "trunks" else [])]
     return [
         f"experiment={study.experiment}", f"seed={seed}", "skip_completed=true",
         f"skip_failed={'false' if retry_failed else 'true'}", "resume_interrupted=true", *started,
-        *([f"model.pose_init={start}"] if study.pose_init == "start" and start is not None else []),
-        *study.overrides,
+        *(posed if study.pose_init != "none" and start is not None else []), *study.overrides,
     ]
 
 

@@ -101,9 +101,9 @@ def cached_depth_start(cache_root: str | Path, fingerprint: str) -> Path | None:
 def depth_weights_digest(ckpt: str | Path) -> str:
     """SHA-256 of a checkpoint's depth-net tensors (names and bytes, in name order): what a depth start
     hands every job (``model.depth_init`` loads only those)."""
-    import torch
+    from fusionvo.checkpoint import read_checkpoint
 
-    state = torch.load(ckpt, map_location="cpu", weights_only=False)["state_dict"]
+    state = read_checkpoint(ckpt, expect="state_dict")["state_dict"]
     sha = hashlib.sha256()
     for name in sorted(k for k in state if k.startswith("depth_net.")):
         sha.update(name.encode())

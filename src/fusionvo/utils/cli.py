@@ -219,7 +219,9 @@ def exit_for(
     if is_bad_input(err):
         print(f"error: {message}", file=sys.stderr)
         sys.exit(USER_ERROR_EXIT)
-    if isinstance(err, failures):
+    from fusionvo.utils.atomic import WriteError
+
+    if isinstance(err, (*failures, WriteError)):  # WriteError: a full disk, an unwritable folder
         print(f"error: {message}", file=sys.stderr)
         sys.exit(FAILED_EXIT)
     where = logs[0] if logs else write_error_log(prog, err)

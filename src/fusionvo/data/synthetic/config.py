@@ -5,7 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import warnings
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
 
@@ -19,14 +19,17 @@ KITTI_WIDTH, KITTI_HEIGHT = 1241, 376
 
 # Fields that change how the set is produced but not a single byte of it.
 _NON_CONTENT_FIELDS = ("workers",)
+# Fields added after sets were fingerprinted: left out of the content at their default, so those sets keep theirs.
+_OPTIONAL_FIELDS = {"sequence_frames": None, "first_sequence": 0}
 
 
 @dataclass
 class SyntheticConfig:
     """Everything that decides the synthetic dataset; every field is a plain type (Hydra-friendly).
 
-    Sequences are numbered ``00 ..``: ``num_train`` training ones, then ``num_val`` validation, then
-    ``num_test`` test ones. Each has a length drawn uniformly from ``frames = (min, max)``.
+    Sequences are numbered ``00 ..`` (from ``first_sequence``): ``num_train`` training ones, then ``num_val``
+    validation, then ``num_test`` test ones. Each has a length drawn uniformly from ``frames = (min, max)``,
+    or the one ``sequence_frames`` gives it.
     """
 
     height: int = 96
@@ -61,11 +64,18 @@ class SyntheticConfig:
     max_distance: float = 200.0
     png_compression: int = 3
     workers: int = 2
+    # Frames of each sequence in order, instead of draws from ``frames`` (the writer renders sequence i
+    # from :func:`sequence_config`: ``frames`` pinned to entry i).
+    sequence_frames: tuple[int, ...] | None = None
+    # Number of the first sequence's name: a set of its own (the held-out drives) starts beyond 99.
+    first_sequence: int = 0
     version: int = GENERATOR_VERSION
 
     def __post_init__(self) -> None:
         # OmegaConf hands lists back for tuple fields.
         self.frames = tuple(int(f) for f in self.frames)  # type: ignore[assignment]
+        if self.sequence_frames is not None:
+            self.sequence_frames = tuple(int(f) for f in self.sequence_frames)
         validate_config(self)
 
     @property
@@ -101,6 +111,12 @@ def validate_config(cfg: SyntheticConfig) -> None:
         fail("frames", "(min, max) with 2 <= min <= max")
     if cfg.frames[1] > 999_999:
         fail("frames", "at most 999999 frames (six-digit file names)")
+    if cfg.sequence_frames is not None and (
+        len(cfg.sequence_frames) != cfg.num_sequences or not all(2 <= f <= 999_999 for f in cfg.sequence_frames)
+    ):
+        fail("sequence_frames", f"null or {cfg.num_sequences} frame counts (one per sequence), each in 2..999999")
+    if not 0 <= cfg.first_sequence <= 1000 - cfg.num_sequences:
+        fail("first_sequence", f"an integer in 0..{1000 - cfg.num_sequences} (names of at most three digits)")
     if cfg.supersample < 1 or cfg.supersample > 4:
         fail("supersample", "an integer in 1..4")
     if cfg.hard_train_every < 0:
@@ -126,6 +142,11 @@ def config_content(cfg: SyntheticConfig) -> dict:
     content = asdict(cfg)
     for name in _NON_CONTENT_FIELDS:
         content.pop(name)
+    for name, default in _OPTIONAL_FIELDS.items():
+        if content[name] == default:
+            content.pop(name)
+        elif isinstance(content[name], tuple):
+            content[name] = list(content[name])
     content["frames"] = list(cfg.frames)
     return content
 
@@ -152,9 +173,25 @@ def intrinsics(height: int, width: int) -> np.ndarray:
     )
 
 
+def sequence_dir_name(cfg: SyntheticConfig, index: int) -> str:
+    """Name of sequence ``index`` (0-based within the set): ``00``, ``01``, .. from ``first_sequence``."""
+    return f"{cfg.first_sequence + index:02d}"
+
+
+def sequence_config(cfg: SyntheticConfig, index: int) -> SyntheticConfig:
+    """The config sequence ``index`` is planned and rendered from: ``cfg`` itself, or with ``frames``
+    pinned to ``(n, n)`` for its ``sequence_frames`` entry n (the length draw then gives n)."""
+    if cfg.sequence_frames is None:
+        return cfg
+    n = cfg.sequence_frames[index]
+    with warnings.catch_warnings():  # ``cfg`` already warned about its image size
+        warnings.simplefilter("ignore")
+        return replace(cfg, frames=(n, n), sequence_frames=None)
+
+
 def split_names(cfg: SyntheticConfig) -> dict[str, list[str]]:
     """Sequence names per split: training first, then validation, then test (``00``, ``01``, ..)."""
-    names = [f"{i:02d}" for i in range(cfg.num_sequences)]
+    names = [sequence_dir_name(cfg, i) for i in range(cfg.num_sequences)]
     a, b = cfg.num_train, cfg.num_train + cfg.num_val
     return {"train": names[:a], "val": names[a:b], "test": names[b:]}
 

@@ -31,6 +31,8 @@ from .config import (
     config_content,
     dataset_fingerprint,
     intrinsics,
+    sequence_config,
+    sequence_dir_name,
     split_names,
     validate_config,
 )
@@ -82,7 +84,7 @@ def _render_chunk(task: tuple[str, str, int, int, int]) -> int:
     cfg_key, root, index, start, stop = task
     seq = cached_sequence_renderer(cfg_key, index)
     compression = [cv2.IMWRITE_PNG_COMPRESSION, seq.cfg.png_compression]
-    seq_dir = Path(root) / "sequences" / f"{index:02d}"
+    seq_dir = Path(root) / "sequences" / sequence_dir_name(seq.cfg, index)
     for frame in range(start, stop):
         image, depth = seq.render(frame)
         name = f"{frame:06d}.png"
@@ -102,16 +104,18 @@ def _write_into(cfg: SyntheticConfig, root: Path, progress: bool) -> None:
     K = intrinsics(cfg.height, cfg.width)
     (root / "poses").mkdir(parents=True, exist_ok=True)
     tasks = []
-    cfg_key = json.dumps(asdict(cfg), sort_keys=True)
     for index in range(cfg.num_sequences):
-        plan = plan_motion(cfg, index)
-        seq_dir = root / "sequences" / f"{index:02d}"
+        seq_cfg = sequence_config(cfg, index)
+        cfg_key = json.dumps(asdict(seq_cfg), sort_keys=True)
+        plan = plan_motion(seq_cfg, index)
+        name = sequence_dir_name(cfg, index)
+        seq_dir = root / "sequences" / name
         (seq_dir / "image_2").mkdir(parents=True)
         (seq_dir / "depth").mkdir()
         write_calib(seq_dir / "calib.txt", K)
         write_times(seq_dir / "times.txt", plan.n_frames, cfg.fps)
         write_conditions(seq_dir / "conditions.json", plan)
-        write_poses(root / "poses" / f"{index:02d}.txt", plan.poses)
+        write_poses(root / "poses" / f"{name}.txt", plan.poses)
         for start in range(0, plan.n_frames, CHUNK_FRAMES):
             tasks.append((cfg_key, str(root), index, start, min(start + CHUNK_FRAMES, plan.n_frames)))
     total = sum(t[4] - t[3] for t in tasks)
