@@ -1,11 +1,12 @@
 """ONNX Runtime against PyTorch eager on the CPU, fp32: ms per pair of the exported mlf pose net at 192x640.
 
     .venv/bin/python benchmarks/export_speed.py [--size 192x640] [--iters 20] [--warmup 3] [--batch 1]
-        [--threads N] [--depth]
+        [--threads N] [--depth] [--make-train]
 
-The mlf pose net (make train's settings: antisymmetric, per-pair RGB standardisation) is exported with
-``fusionvo.export`` (the graph ``python -m fusionvo.export`` writes) and timed, one pair per call
-(``--batch`` pairs per call, figures per pair), as
+The mlf pose net (conf/fusion/mlf.yaml's settings; ``--make-train``: make train's, antisymmetric with
+per-pair RGB standardisation, twice the trunk passes) is exported with ``fusionvo.export`` (the graph
+``python -m fusionvo.export`` writes) and timed, one pair per call (``--batch`` pairs per call, figures
+per pair), as
 
   eager    the module as trained, eval mode, ``torch.inference_mode`` (what ``fusionvo.odometry`` runs)
   frozen   its ``fusionvo.models.freeze`` copy in eager mode (what the graph holds: batch norms folded)
@@ -40,7 +41,7 @@ from pose_inference import condition  # sibling script: nets conditioned as trai
 from pose_nets import others_share  # sibling script: the CPU share of other processes
 
 console = Console(width=120)
-POSE_KWARGS = {"antisymmetric": True, "normalize_rgb": "per_pair"}  # conf/experiment/synthetic_quick.yaml
+MAKE_TRAIN = {"antisymmetric": True, "normalize_rgb": "per_pair"}  # conf/experiment/synthetic_quick.yaml
 
 
 def variants(net: torch.nn.Module, path: Path, threads: int) -> dict[str, Callable[[dict], list[torch.Tensor]]]:
@@ -89,19 +90,22 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=1, help="pairs (frames) per call")
     parser.add_argument("--threads", type=int, default=os.cpu_count(), help="intra-op threads (default: cores)")
     parser.add_argument("--depth", action="store_true", help="also time the depth net (per frame)")
+    parser.add_argument("--make-train", action="store_true", help="the pose net of make train (antisymmetric)")
     args = parser.parse_args()
     height, width = (int(v) for v in args.size.split("x"))
     torch.set_num_threads(args.threads)
     tuned = tune_cpu_allocator()  # what fusionvo.odometry does
     torch.manual_seed(0)
-    depth_net, pose_net = DepthNet(), build_pose_net("mlf", height=height, width=width, **POSE_KWARGS)
+    depth_net, pose_net = DepthNet(), build_pose_net("mlf", height=height, width=width,
+                                                      **(MAKE_TRAIN if args.make_train else {}))
     condition(depth_net, pose_net, height, width)
     meta = build_checkpoint_meta("mlf", pose_net.init_kwargs, depth_net.init_kwargs, image_size=(height, width))
     import onnxruntime
 
     console.print(f"torch {torch.__version__}, onnxruntime {onnxruntime.__version__}, {args.threads} threads "
                   f"(torch and ONNX Runtime), allocator tuned: {tuned}; {args.size}, batch {args.batch}, "
-                  f"median of {args.iters} round-robin calls after {args.warmup} warm-up")
+                  f"median of {args.iters} round-robin calls after {args.warmup} warm-up; mlf "
+                  f"{'as make train (antisymmetric, per-pair RGB)' if args.make_train else 'as conf/fusion/mlf.yaml'}")
     load_before = os.getloadavg()[0]
     table = Table(title=f"{args.size} fp32 CPU: ms per {'pair' if args.batch == 1 else 'pair (frame)'}")
     for column in ("net", "path", "median ms", "min ms", "/ eager", "diff", "others' CPU"):

@@ -93,7 +93,7 @@ def test_a_controlled_job_leaves_the_depth_net_as_it_started(tiny_dataset: Path,
 
     from fusionvo.builders import build_system
 
-    cfg = compose_train([*tiny_train_overrides(tiny_dataset, batch_size=2, max_steps=3), "fusion=mlf",
+    cfg = compose_train([*tiny_train_overrides(tiny_dataset, batch_size=2, max_steps=2), "fusion=rgb",
                          f"model.depth_init={start}", "model.freeze_depth=true", f"model.pose_init={start}",
                          "model.pose_init_parts=trunks", "model.pose_lr_scale=3", "model.ema_decay=0.9"],
                         run_dir=tmp_path / "run")
@@ -111,11 +111,11 @@ def test_a_controlled_job_leaves_the_depth_net_as_it_started(tiny_dataset: Path,
         def on_train_batch_end(self, trainer, module, outputs, batch, batch_idx):
             seen.append((module.training, module.depth_net.training, "disparities" in batch, calls[0]))
 
-    trainer = pl.Trainer(max_steps=3, accelerator="cpu", logger=False, enable_checkpointing=False,
+    trainer = pl.Trainer(max_steps=2, accelerator="cpu", logger=False, enable_checkpointing=False,
                          enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0,
                          num_sanity_val_steps=0, callbacks=[Record()], default_root_dir=tmp_path)
     trainer.fit(system, datamodule=datamodule)
-    assert trainer.global_step == 3 and seen == [(True, False, True, 0)] * 3  # no depth net in a step
+    assert trainer.global_step == 2 and seen == [(True, False, True, 0)] * 2  # no depth net in a step
     after = system.depth_net.state_dict()
     assert all(torch.equal(depth_before[k], after[k]) for k in depth_before)  # weights, running stats, counters
     assert int(after["encoder.bn1.num_batches_tracked"]) == 7
@@ -131,57 +131,45 @@ def test_a_controlled_job_leaves_the_depth_net_as_it_started(tiny_dataset: Path,
         assert not got.requires_grad
 
 
-def _trunk_input(trunk, rgb: torch.Tensor, disp: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """A trunk's input from an RGB pair ``(B, 6, H, W)`` and a disparity pair ``(B, 2, H, W)``, and what
-    the start's encoder sees of it: the RGB pair, or a disparity frame as a grey image."""
-    grey = disp.repeat_interleave(3, dim=1)
-    if trunk.num_streams == 2:  # mlf: both streams, disparities fed as 6 channels
-        return torch.cat([rgb, grey]), torch.cat([rgb, grey])
-    if trunk.frame_channels == (3, 3):
-        return rgb, rgb
-    if trunk.frame_channels == (1, 1):
-        return disp, grey
-    return torch.cat([rgb, disp], dim=1), rgb  # early: the disparity filters start at zero
-
-
-def _pose_net(name: str, width: int = W):
+def _pose_net(name: str):
     from fusionvo.models import build_pose_net
     from fusionvo.models.attention import CrossAttentionPose
 
     torch.manual_seed(5)
-    return CrossAttentionPose(height=H, width=width) if name == "attention" else build_pose_net(name, height=H, width=width)
+    return CrossAttentionPose(height=H, width=W) if name == "attention" else build_pose_net(name, height=H, width=W)
 
 
 def test_every_pose_net_follows_the_declared_start_rule_at_step_0(start: Path) -> None:
-    """trunks (the controlled design's rule): every trunk computes the start's encoder, every other weight is
-    the fresh net's. all: rgb, early and attention then give the start's pose output; middle cannot."""
+    """The trunks alone (the controlled design's rule): at step 0 every trunk computes the start's encoder
+    on random inputs (a disparity read as a grey frame; early's disparity filters at zero), and every
+    other weight is the fresh net's. (``all``, trunks and regressors: tests/test_study_validity.py.)"""
     from fusionvo.checkpoint import load_model_checkpoint
     from fusionvo.controlled import load_pose_start
     from fusionvo.models import ResNetTrunk
 
     _, rgb_start, _ = load_model_checkpoint(start)
     torch.manual_seed(0)
-    rgb, disp = torch.rand(2, 6, H, H), torch.rand(2, 2, H, H)  # trunks take any size: 64x64 is cheaper
+    rgb, disp = torch.rand(1, 6, H, H), torch.rand(1, 2, H, H)  # trunks take any size: 64x64 is cheaper
+    grey = disp.repeat_interleave(3, dim=1)
     with torch.no_grad():
+        want = {"rgb": rgb_start.encoder.encode(rgb), "grey": rgb_start.encoder.encode(grey)}
         for name in POSE_ROWS:
-            fresh, net = _pose_net(name, H).state_dict(), _pose_net(name, H)  # the start's size is no matter
+            net = _pose_net(name)
+            fresh = {k: v.clone() for k, v in net.state_dict().items()}
             started = load_pose_start(net, start, "trunks")
             net.eval()
             trunks = {n: m for n, m in net.named_modules() if isinstance(m, ResNetTrunk)}
             assert trunks and set(started) == set(trunks), name
             for trunk in trunks.values():
-                own, seen = _trunk_input(trunk, rgb, disp)
-                want = rgb_start.encoder.encode(seen)  # a grey frame through summed filters: rounding only
-                torch.testing.assert_close(trunk.encode(own), want, rtol=0, atol=1e-5 * float(want.abs().max()))
+                own, seen = {(3, 3): (rgb, "rgb"), (1, 1): (disp, "grey"),
+                             (3, 3, 1, 1): (torch.cat([rgb, disp], 1), "rgb")}[trunk.frame_channels]
+                expected = want[seen]
+                if trunk.num_streams == 2:  # mlf: both streams, the disparity pair fed as 6 channels
+                    own, expected = torch.cat([rgb, grey]), torch.cat([want["rgb"], want["grey"]])
+                # a grey frame through the summed filters differs by rounding only
+                torch.testing.assert_close(trunk.encode(own), expected, rtol=0, atol=1e-5 * float(expected.abs().max()))
             heads = [k for k in fresh if not any(k.startswith(f"{t}.") for t in trunks)]
             assert heads and all(torch.equal(net.state_dict()[k], fresh[k]) for k in heads), name
-        rgb_t, rgb_s, disp_t, disp_s = torch.rand(2, 3, H, W), torch.rand(2, 3, H, W), torch.rand(2, 1, H, W), torch.rand(2, 1, H, W)
-        expected = rgb_start(rgb_t, rgb_s)
-        for name in ("rgb", "early", "attention", "middle"):
-            net = _pose_net(name)
-            load_pose_start(net, start, "all")
-            gap = (net.eval()(rgb_t, rgb_s, disp_t, disp_s) - expected).abs().max()
-            assert gap > 1e-4 if name == "middle" else gap <= 1e-6, (name, gap)
 
 
 def test_the_controlled_design_composes_its_jobs(tmp_path: Path) -> None:

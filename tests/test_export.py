@@ -28,9 +28,11 @@ from fusionvo.export import (  # noqa: E402
     DEPTH_INPUT,
     DEPTH_OUTPUTS,
     TOLERANCE,
+    PoseGraph,
     check_graph,
     example_inputs,
     export_graph,
+    export_program,
     main,
     pose_input_names,
     read_metadata,
@@ -145,13 +147,17 @@ def test_every_registered_pose_net_matches_pytorch(name: str, exported: Exported
     assert set(diffs) == {1, 3} and max(diffs.values()) <= TOLERANCE, diffs
 
 
-def test_a_pt2_program_runs_at_batch_1_and_3(exported: Exported, tmp_path: Path) -> None:
-    torch.manual_seed(0)  # a plain (not antisymmetric) net: the other path of the pose graph
-    net = trained_looking(build_pose_net("rgb", height=H, width=W, output_scale=1.0), seed=4)
-    meta = build_checkpoint_meta("rgb", net.init_kwargs, exported.depth_net.init_kwargs, image_size=(H, W))
-    graph = export_graph("pose", exported.depth_net, net, meta, tmp_path / "pose.pt2", fmt="pt2")
-    assert set(graph.max_abs_diff) == {1, 3} and max(graph.max_abs_diff.values()) <= TOLERANCE
-    assert read_metadata(graph.path)["fusion"] == "rgb" and read_metadata(graph.path)["inputs"] == "rgb_target,rgb_source"
+def test_the_mlf_program_runs_at_batch_1(exported: Exported) -> None:
+    """The program both formats are made from, run as it is (what a pt2 file loads to): mlf with exchange,
+    not antisymmetric, traced at batch 2, at batch 1 and 3 (no batch assertion left in it)."""
+    torch.manual_seed(0)
+    net = trained_looking(build_pose_net("mlf", height=H, width=W, output_scale=1.0), seed=4)
+    names = pose_input_names(net)
+    module = export_program(PoseGraph(net), example_inputs(names, 2, (H, W))).module()
+    for batch in (1, 3):
+        feed = example_inputs(names, batch, (H, W), seed=batch)
+        with torch.no_grad():
+            assert float((module(**feed) - net(*feed.values())).abs().max()) <= TOLERANCE
 
 
 def run_main(argv: list[str], capfd: pytest.CaptureFixture) -> tuple[int, str]:
@@ -196,15 +202,17 @@ class TinyPose(torch.nn.Module):
         return self.conv(torch.cat([rgb_target, rgb_source], 1)).mean(dim=(2, 3))
 
 
-def test_a_graph_that_fails_verification_is_not_written(exported: Exported, tmp_path: Path,
+def test_a_verified_graph_is_written_and_one_that_fails_is_not(exported: Exported, tmp_path: Path,
                                                        monkeypatch: pytest.MonkeyPatch) -> None:
     import fusionvo.export as export
 
     meta = {"image_size": [H, W], "pose_net": {"name": "tiny"}}
+    for fmt in ("pt2", "onnx"):  # verified, written, its metadata read back
+        graph = export_graph("pose", exported.depth_net, TinyPose(), meta, tmp_path / f"pose.{fmt}", fmt=fmt)
+        assert set(graph.max_abs_diff) == {1, 3} and max(graph.max_abs_diff.values()) <= TOLERANCE
+        assert read_metadata(graph.path)["inputs"] == "rgb_target,rgb_source"
+        graph.path.unlink()
     path = tmp_path / "pose.onnx"
-    graph = export_graph("pose", exported.depth_net, TinyPose(), meta, path)
-    assert max(graph.max_abs_diff.values()) <= TOLERANCE and path.is_file()
-    path.unlink()
     monkeypatch.setattr(export, "_pose_reference", lambda net: lambda **inputs: [net(**inputs) + 1.0])
     with pytest.raises(export.ExportMismatch, match=r"pose.onnx: at batch 1 .* by up to 1 \(tolerance 0.0001\); nothing written"):
         export_graph("pose", exported.depth_net, TinyPose(), meta, path)

@@ -425,4 +425,5 @@ def test_a_real_process_prints_one_line_only(files: Files) -> None:
                           env={**os.environ, "HYDRA_FULL_ERROR": "0"})
     assert done.returncode == 2 and done.stdout == ""
     assert done.stderr.strip().splitlines() == [
-        f"error: data.root is required: python -m fusionvo.odometry ckpt={files.ckpt} data.root=<KITTI-layout root>"]
+        f"error: data.root is required: python -m fusionvo.odometry ckpt={files.ckpt} data.root=<KITTI-layout root> "
+        f"(or data.source=<video or image folder>)"]

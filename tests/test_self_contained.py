@@ -15,7 +15,7 @@ import pytest
 
 from conftest import COLLECTED_IDS, REPO
 
-COPIED = ("tests", "src", "conf", "pyproject.toml")
+COPIED = ("tests", "src", "conf", "docs", "pyproject.toml", "README.md", "Makefile")  # what the suite reads
 COLLECTED = re.compile(r"^(?:(\d+)/)?(\d+) tests? collected")
 SHARED = 'shared'  # the reference folder beside the checkout that the tests once read
 # A string literal that names it outside the repository (a relative ../ one or the absolute /work one).

@@ -33,7 +33,7 @@ def _study(*args: str) -> list[str]:
 @pytest.mark.slow
 def test_killed_study_run_again_keeps_the_finished_jobs(tiny_dataset: Path, tmp_path: Path) -> None:
     sweep, results = tmp_path / "sweep", tmp_path / "results"
-    args = ["study.name=resume", "study.rows=[rgb,depth,early]", "study.start.use=false", f"sweep_dir={sweep}",
+    args = ["study.name=resume", "study.rows=[rgb,depth,early]", "study.start.use=false", "study.design=joint", f"sweep_dir={sweep}",
             f"results_dir={results}", f"root_dir={tmp_path}", "--", *tiny_train_overrides(tiny_dataset, max_steps=1),
             "callbacks.image_panels=null", "callbacks.last_checkpoint=null"]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -121,7 +121,7 @@ def test_the_default_study_trains_what_its_yaml_says(tmp_path: Path) -> None:
     yaml = OmegaConf.load(CONF_DIR / "study" / "default.yaml")
     study, options, choice = load_study()
     assert choice == "default" and not options.resume and study.name == yaml.name == "fusion_study"
-    assert (list(study.rows), list(study.seeds), study.design) == (list(yaml.rows), list(yaml.seeds), "joint")
+    assert (list(study.rows), list(study.seeds), study.design) == (list(yaml.rows), list(yaml.seeds), "controlled")
     start = tmp_path / "start.ckpt"
     listed = jobs(study, start)
     assert [(j.row, j.seed) for j in listed] == [(row, seed) for seed in yaml.seeds for row in yaml.rows]
@@ -131,15 +131,16 @@ def test_the_default_study_trains_what_its_yaml_says(tmp_path: Path) -> None:
         variant = OmegaConf.load(CONF_DIR / "variant" / f"{job.row}.yaml")
         assert cfg.variant_name == variant.variant_name and cfg.seed == job.seed
         assert cfg.experiment_name == yaml.experiment
-        assert cfg.model.depth_init == str(start) and cfg.model.depth_frozen_steps == yaml.depth_frozen_steps == 200
-        assert yaml.pose_init == "none" and cfg.model.pose_init is None
+        # the controlled design: the start's depth net frozen throughout, the trunks from its rgb pose net
+        assert cfg.model.depth_init == str(start) and cfg.model.freeze_depth and cfg.model.depth_frozen_steps == 0
+        assert yaml.pose_init is None and cfg.model.pose_init == str(start) and cfg.model.pose_init_parts == "trunks"
     command = multirun_command(study, 0, tmp_path / "sweep", start)
     assert f"variant={','.join(yaml.rows)}" in command and "hydra.sweep.subdir=seed0-${hydra.job.num}" in command
     assert {"skip_completed=true", "skip_failed=true", "resume_interrupted=true"} <= set(command)
     # the pose start rule and no shared start
-    posed, _, _ = load_study(["study.pose_init=start"])
+    posed, _, _ = load_study(["study.design=joint", "study.pose_init=start"])
     assert compose_job(jobs(posed, start)[0], root_dir=tmp_path).model.pose_init == str(start)
-    fresh, _, _ = load_study(["study.start.use=false"])
+    fresh, _, _ = load_study(["study.design=joint", "study.start.use=false"])
     assert not any(o.startswith(("model.depth_init", "model.depth_frozen_steps")) for o in jobs(fresh, None)[0].overrides)
     # study=quick: the same rows and start, 2 steps on a tiny set of its own, its own results folder
     quick, _, choice = load_study(["study=quick", "study.seeds=[0,1,2]"], ["trainer=gpu"])
@@ -155,18 +156,19 @@ def test_what_the_study_sets_itself_is_one_error_line(tmp_path: Path, capsys: py
     for args, says in ((["--", "variant=mlf"], "give it as study.rows"), (["--", "seed=1"], "study.seeds"),
                        (["--", "model.depth_init=/a.ckpt"], "study.start"),
                        (["--", "model.depth_frozen_steps=400"], "study.depth_frozen_steps"),
-                       (["study.design=controlled"], "today's design is joint"),
                        (["study.test.data=kitti"], "today's protocol is test_split"),
-                       (["study.pose_init=start", "study.start.use=false"], "not with study.start.use=false"),
+                       (["study.design=joint", "study.pose_init=start", "study.start.use=false"],
+                        "not with study.start.use=false"),
+                       (["study.pose_init=start"], "with study.design=controlled expected one of none, trunks"),
                        (["study.rows=[mlf,nope]"], "'nope' is no conf/variant/ option"), (["--quick"], "study=quick")):
         with pytest.raises(SystemExit) as stop:
             main(["dry_run=true", f"root_dir={tmp_path}", *args])
         assert stop.value.code == 2 and says in capsys.readouterr().err, args
     # the printed commands are those the study runs, the start included (its path is known only later)
-    assert main(["dry_run=true", f"root_dir={tmp_path}", "study.pose_init=start"]) == 0
+    assert main(["dry_run=true", f"root_dir={tmp_path}", "study.design=joint", "study.pose_init=start"]) == 0
     assert "model.depth_init=<depth start> model.depth_frozen_steps=200 model.pose_init=<depth start>" in \
         capsys.readouterr().out
-    assert main(["dry_run=true", f"root_dir={tmp_path}", "study.start.use=false"]) == 0
+    assert main(["dry_run=true", f"root_dir={tmp_path}", "study.design=joint", "study.start.use=false"]) == 0
     assert "model.depth_init" not in capsys.readouterr().out
     # a grid over one row shares the study's start: the row and sweep overrides stay off it
     grid = ["fusion.lambda_reg=2e-5,1e-4", "fusion.pose_net.threshold=0.02,0.05", "experiment_name=exchange_grid",

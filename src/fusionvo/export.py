@@ -357,11 +357,11 @@ def graph_runner(path: str | Path, fmt: str | None = None, threads: int | None =
     if threads:
         options.intra_op_num_threads = int(threads)
     options.log_severity_level = 3
-    session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    runtime = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
 
     def run_onnx(inputs: Mapping[str, torch.Tensor]) -> list[torch.Tensor]:
         feed = {name: tensor.detach().cpu().numpy() for name, tensor in inputs.items()}
-        return [torch.from_numpy(value) for value in session.run(None, feed)]
+        return [torch.from_numpy(value) for value in runtime.run(None, feed)]
 
     return run_onnx
 
@@ -474,18 +474,11 @@ def check_out_dir(out: str | Path) -> Path:
 
 
 def load_nets(ckpt: Path, allow_import: str | Sequence[str] | None = None) -> tuple[nn.Module, nn.Module, dict[str, Any]]:
-    """``(depth_net, pose_net, meta)`` of the checkpoint, through ``fusionvo.checkpoint``'s loader;
-    ``allow_import`` (the packages a plug-in pose net may be imported from) goes to it where it takes one."""
-    import inspect
+    """``(depth_net, pose_net, meta)`` of the checkpoint (:func:`fusionvo.checkpoint.load_model_checkpoint`;
+    ``allow_import``: the packages a plug-in pose net may be imported from, docs/extending.md)."""
+    from fusionvo.checkpoint import load_model_checkpoint
 
-    from fusionvo import checkpoint as checkpoints
-
-    loader = checkpoints.load_model_checkpoint
-    if "allow_import" in inspect.signature(loader).parameters:
-        return loader(ckpt, allow_import=allow_import)
-    if allow_import:
-        raise ValueError(f"allow_import={allow_import!r}: this fusionvo's checkpoint loader builds only its own nets")
-    return loader(ckpt)
+    return load_model_checkpoint(ckpt, allow_import=allow_import)
 
 
 def export_checkpoint(ckpt: str | Path, out: str | Path | None = None, fmt: str = "onnx", nets: Sequence[str] = ("depth", "pose"),

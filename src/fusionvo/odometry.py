@@ -222,19 +222,7 @@ def plot_top_down(
         origin = rebase(gt)
         aligned, _ = align_trajectory(rebase(poses), origin, alignment)
         return plots.plot_trajectories(origin, {label: aligned}, path, title)
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(6, 6))
-    ax = fig.add_subplot()
-    ax.plot(poses[:, 0, 3], poses[:, 2, 3], linewidth=1.2, label=label)
-    ax.plot(poses[0, 0, 3], poses[0, 2, 3], "ko", markersize=5, label="Start")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x (arbitrary scale)")
-    ax.set_ylabel("z (arbitrary scale)")
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
-    return plots._save(fig, path)
+    return plots.plot_trajectories(None, {label: poses}, path, title)  # alone, in its own scale
 
 
 def folder_source(settings: Mapping[str, Any]) -> Any:

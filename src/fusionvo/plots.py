@@ -42,12 +42,13 @@ def _save(fig: Figure, path: str | Path) -> Path:
 
 
 def plot_trajectories(
-    gt: np.ndarray, methods: Mapping[str, np.ndarray], path: str | Path, title: str = ""
+    gt: np.ndarray | None, methods: Mapping[str, np.ndarray], path: str | Path, title: str = ""
 ) -> Path:
     """Top-down view (x right, z forward) of the ground truth and each method's path.
 
     Args:
-        gt: ``(M, 4, 4)`` ground-truth camera-to-world poses.
+        gt: ``(M, 4, 4)`` ground-truth camera-to-world poses; None: the methods alone, in their own
+            (monocular: arbitrary) scale, starting at the first method's first pose.
         methods: ``{name: (N, 4, 4) poses}`` in the ground truth's frame (i.e. aligned).
         path: output PNG.
         title: figure title (e.g. ``"Sequence 09"``).
@@ -57,13 +58,16 @@ def plot_trajectories(
     """
     fig = Figure(figsize=(6, 6))
     ax = fig.add_subplot()
-    ax.plot(gt[:, 0, 3], gt[:, 2, 3], color="black", linestyle="--", linewidth=1.5, label="Ground truth")
-    ax.plot(gt[0, 0, 3], gt[0, 2, 3], "ko", markersize=5, label="Start")
+    start = gt if gt is not None else next(iter(methods.values()))
+    if gt is not None:
+        ax.plot(gt[:, 0, 3], gt[:, 2, 3], color="black", linestyle="--", linewidth=1.5, label="Ground truth")
+    ax.plot(start[0, 0, 3], start[0, 2, 3], "ko", markersize=5, label="Start")
     for name, poses in methods.items():
         ax.plot(poses[:, 0, 3], poses[:, 2, 3], linewidth=1.2, label=name)
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("z (m)")
+    unit = "m" if gt is not None else "arbitrary scale"
+    ax.set_xlabel(f"x ({unit})")
+    ax.set_ylabel(f"z ({unit})")
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize=8)

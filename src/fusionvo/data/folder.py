@@ -65,7 +65,7 @@ from fusionvo.data.kitti import (
     scale_intrinsics,
 )
 from fusionvo.schema import RULES
-from fusionvo.utils.atomic import atomic_write_text
+from fusionvo.utils.atomic import atomic_write_text, replace_dir
 
 __all__ = [
     "FolderDataModule",
@@ -397,19 +397,6 @@ def _remove_stale_partials(root: Path) -> None:
             continue
 
 
-def _swap_in(tmp: Path, root: Path) -> None:
-    """Move the finished ``tmp`` to ``root``, replacing a previous cache or the placeholder there."""
-    if not root.exists():
-        os.replace(tmp, root)
-        return
-    if read_fingerprint(root) == read_fingerprint(tmp):
-        return  # another process finished the same cache first
-    trash = root.parent / f".{root.name}.old-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-    os.replace(root, trash)
-    os.replace(tmp, root)
-    shutil.rmtree(trash, ignore_errors=True)
-
-
 def prepare_folder(
     source: FolderSource, size: tuple[int, int], cache_dir: str | Path, progress: bool = False
 ) -> Path:
@@ -434,7 +421,7 @@ def prepare_folder(
     tmp = root.parent / f".{root.name}.partial-{os.getpid()}-{uuid.uuid4().hex[:8]}"
     try:
         _write_cache(source, size, tmp, fingerprint, progress)
-        _swap_in(tmp, root)
+        replace_dir(tmp, root, same=lambda old, new: read_fingerprint(old) == read_fingerprint(new))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return root

@@ -114,3 +114,25 @@ def atomic_save(path: str | Path, save: Callable[[Path], None]) -> Path:
     with atomic_path(path) as tmp:
         save(tmp)
     return Path(path)
+
+
+def replace_dir(tmp: str | Path, target: str | Path, same: Callable[[Path, Path], bool] | None = None) -> None:
+    """Move the finished folder ``tmp`` onto ``target``, the folder counterpart of :func:`atomic_path`.
+
+    A previous ``target`` is renamed aside first and removed after, so a reader sees the old folder or the
+    new one; ``same(target, tmp)`` true (e.g. equal fingerprints: another process finished the same
+    folder first) keeps ``target`` as it is.
+    """
+    import shutil
+    import uuid
+
+    tmp, target = Path(tmp), Path(target)
+    if not target.exists():
+        os.replace(tmp, target)
+        return
+    if same is not None and same(target, tmp):
+        return
+    trash = target.parent / f".{target.name}.old-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    os.replace(target, trash)
+    os.replace(tmp, target)
+    shutil.rmtree(trash, ignore_errors=True)

@@ -24,7 +24,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from fusionvo.utils.atomic import WriteError, atomic_write_text
+from fusionvo.utils.atomic import WriteError, atomic_write_text, replace_dir
 
 from .config import (
     SyntheticConfig,
@@ -158,7 +158,7 @@ def generate_dataset(cfg: SyntheticConfig, out: str | Path, progress: bool = Tru
     tmp = out.parent / f".{out.name}.partial-{os.getpid()}-{uuid.uuid4().hex[:8]}"
     try:
         _write_into(cfg, tmp, progress)
-        _swap_in(tmp, out)
+        replace_dir(tmp, out, same=lambda old, new: read_fingerprint(old) == read_fingerprint(new))
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
@@ -192,14 +192,3 @@ def _replaceable(path: Path) -> bool:
     return (path / FINGERPRINT_FILE).is_file() or not any(path.iterdir())
 
 
-def _swap_in(tmp: Path, out: Path) -> None:
-    """Move the finished ``tmp`` to ``out``, removing a previous dataset there."""
-    if out.exists():
-        if read_fingerprint(out) == read_fingerprint(tmp):
-            return  # another process finished the same dataset first
-        trash = out.parent / f".{out.name}.old-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-        os.replace(out, trash)
-        os.replace(tmp, out)
-        shutil.rmtree(trash, ignore_errors=True)
-    else:
-        os.replace(tmp, out)
