@@ -47,7 +47,8 @@ def instantiate_all(section: DictConfig | None, what: str) -> list[Any]:
 
 #: Library lines that say nothing about the run (a deprecation inside Lightning; the module's own EMA
 #: callback announced as overriding itself at every stage).
-NOISE = (r".*isinstance\(treespec, LeafSpec\)", r"The following callbacks returned in `LightningModule.configure_callbacks`")
+NOISE = (r".*isinstance\(treespec, LeafSpec\)", r"The following callbacks returned in `LightningModule.configure_callbacks`",
+         r"Found \d+ module\(s\) in eval mode at the start of training")  # the controlled design's frozen depth net
 
 
 class _DropNoise(logging.Filter):
@@ -58,6 +59,7 @@ class _DropNoise(logging.Filter):
 def quiet_library_noise() -> None:
     """Silence the :data:`NOISE` lines (idempotent); Lightning's other messages stay."""
     warnings.filterwarnings("ignore", message=NOISE[0])
+    warnings.filterwarnings("ignore", message=NOISE[2])
     rank_zero = logging.getLogger("lightning.pytorch.utilities.rank_zero")
     if not any(isinstance(f, _DropNoise) for f in rank_zero.filters):
         rank_zero.addFilter(_DropNoise())
