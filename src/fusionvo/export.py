@@ -60,6 +60,7 @@ from typing import Any
 import torch
 import torch.nn as nn
 
+from fusionvo.geometry import DEPTH_RANGE
 from fusionvo.models.depth import NUM_SCALES
 from fusionvo.models.frozen import StreamConv2d, freeze
 from fusionvo.utils.atomic import atomic_path
@@ -225,7 +226,8 @@ def graph_metadata(kind: str, pose_net: nn.Module, meta: Mapping[str, Any], inpu
         "depth_source": str(meta.get("depth_source", "predicted")),
     }
     if kind == "depth":
-        data.update(min_depth=repr(float(meta.get("min_depth", 0.1))), max_depth=repr(float(meta.get("max_depth", 100.0))),
+        data.update(min_depth=repr(float(meta.get("min_depth", DEPTH_RANGE[0]))),
+                    max_depth=repr(float(meta.get("max_depth", DEPTH_RANGE[1]))),
                     disparity="sigmoid; depth = 1 / (1/max_depth + (1/min_depth - 1/max_depth) * disp)")
     else:
         data.update(rotation=str(getattr(pose_net, "rotation", "axisangle")),
