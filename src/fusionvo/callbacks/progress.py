@@ -38,31 +38,36 @@ def format_duration(seconds: float) -> str:
     return f"{minutes} min {secs:02d} s" if minutes else f"{secs} s"
 
 
+class Stopwatch:
+    """Durations of repeated intervals: :meth:`start`, then :meth:`stop` appends the seconds since."""
+
+    def __init__(self) -> None:
+        self.seconds: list[float] = []
+        self._start: float | None = None
+
+    def start(self) -> None:
+        self._start = time.perf_counter()
+
+    def stop(self) -> None:
+        if self._start is not None:
+            self.seconds.append(time.perf_counter() - self._start)
+            self._start = None
+
+
 class StepClock:
     """Wall time of optimiser steps and validations; the remaining time of a run of ``total`` steps."""
 
     def __init__(self, warmup: int = WARMUP_STEPS) -> None:
         self.warmup = warmup
-        self.step_seconds: list[float] = []
-        self.val_seconds: list[float] = []
-        self._step_start: float | None = None
-        self._val_start: float | None = None
+        self.steps, self.validations = Stopwatch(), Stopwatch()
 
-    def step_started(self) -> None:
-        self._step_start = time.perf_counter()
+    @property
+    def step_seconds(self) -> list[float]:
+        return self.steps.seconds
 
-    def step_ended(self) -> None:
-        if self._step_start is not None:
-            self.step_seconds.append(time.perf_counter() - self._step_start)
-            self._step_start = None
-
-    def val_started(self) -> None:
-        self._val_start = time.perf_counter()
-
-    def val_ended(self) -> None:
-        if self._val_start is not None:
-            self.val_seconds.append(time.perf_counter() - self._val_start)
-            self._val_start = None
+    @property
+    def val_seconds(self) -> list[float]:
+        return self.validations.seconds
 
     def seconds_per_step(self) -> float | None:
         """The median step time after the warm-up (None before a measured step)."""
@@ -114,10 +119,10 @@ class RunPlan(pl.Callback):
                  f"validation every {every} steps" if every else "validation every epoch", trainer.precision)
 
     def on_train_batch_start(self, trainer: pl.Trainer, *args: Any) -> None:
-        self.clock.step_started()
+        self.clock.steps.start()
 
     def on_train_batch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule, *args: Any) -> None:
-        self.clock.step_ended()
+        self.clock.steps.stop()
         measured = len(self.clock.step_seconds)
         if self._estimated or measured < self.estimate_after or not trainer.is_global_zero or not self.total:
             return
@@ -133,10 +138,10 @@ class RunPlan(pl.Callback):
 
     def on_validation_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         if trainer.state.fn == "fit":
-            self.clock.val_started()
+            self.clock.validations.start()
 
     def on_validation_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
-        self.clock.val_ended()
+        self.clock.validations.stop()
 
 
 class RunProgressBar(RichProgressBar):
@@ -154,20 +159,20 @@ class RunProgressBar(RichProgressBar):
     def on_train_batch_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule, batch: Any,
                              batch_idx: int) -> None:
         super().on_train_batch_start(trainer, pl_module, batch, batch_idx)
-        self.clock.step_started()
+        self.clock.steps.start()
 
     def on_train_batch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule, outputs: Any, batch: Any,
                            batch_idx: int) -> None:
-        self.clock.step_ended()
+        self.clock.steps.stop()
         super().on_train_batch_end(trainer, pl_module, outputs, batch, batch_idx)
 
     def on_validation_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         super().on_validation_start(trainer, pl_module)
         if trainer.state.fn == "fit":
-            self.clock.val_started()
+            self.clock.validations.start()
 
     def on_validation_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
-        self.clock.val_ended()
+        self.clock.validations.stop()
         super().on_validation_end(trainer, pl_module)
 
     def get_metrics(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> dict[str, Any]:
