@@ -4,6 +4,7 @@
 #   python -m fusionvo.study study=quick                       # every row for 2 steps: checks the pipeline
 #   python -m fusionvo.study study.seeds=[0,1,2] -- trainer=gpu   # after --: more fusionvo.train overrides
 #   python -m fusionvo.study resume=true                       # go on with the latest sweep of the study
+#   python -m fusionvo.study reproduce=seed0-5                 # re-train one published job, compare its cells
 defaults:
   - study: default
   - _self_
@@ -23,6 +24,9 @@ report_only: false
 archive_only: false
 # Print the training commands and each job's row, seed and start, then stop.
 dry_run: false
+# A published job (e.g. seed0-5): train it again from its start and compare its cells with
+# <results_dir>/jobs/<job>/, into <results_dir>/reproduction/<job>.json (fusionvo.study.reproduce).
+reproduce: null
 # The checkout whose data/, logs/ and experiments/results/ the study uses, and where its jobs run;
 # null: the checkout this package is in.
 root_dir: null

@@ -23,7 +23,7 @@ the mean and CV of the step-length ratio per camera condition (pairs by the pair
 
 Usage::
 
-    python experiments/rpe_decomposition.py experiments/results/fusion_study/jobs [RUN_DIR ...] \
+    python experiments/rpe_decomposition.py experiments/results/fusion_study_joint/jobs [RUN_DIR ...] \
         --gt-dir data/synthetic_96x320/poses [--conditions-dir data/synthetic_96x320/sequences] \
         [--out experiments/results/rpe_decomposition_cpu.md]
 """

@@ -125,3 +125,37 @@ def test_a_training_set_or_a_missing_checkpoint_is_refused(checkpoint: Path, tmp
         main([f"ckpt={tmp_path / 'nope.ckpt'}"])
     assert exited.value.code == 2
     assert capsys.readouterr().err.strip() == f"error: ckpt={tmp_path / 'nope.ckpt'}: checkpoint file not found"
+
+
+def test_the_study_tests_each_finished_job_on_the_heldout_drives_and_keeps_the_record(
+        heldout_root: Path, checkpoint: Path, tmp_path: Path) -> None:
+    import os
+    import shutil
+    import sys
+
+    from fusionvo.study.records import archive_jobs
+    from fusionvo.study.runner import test_heldout
+
+    sweep, jobs = tmp_path / "sweep", tmp_path / "jobs"
+    for name, status in (("seed0-0", "ok"), ("seed0-1", "failed"), ("seed1-0", "ok")):
+        (sweep / name / "checkpoints").mkdir(parents=True)
+        (sweep / name / "metrics.json").write_text(json.dumps({"status": status}))
+        shutil.copy2(checkpoint, sweep / name / "checkpoints" / "best.ckpt")
+    tiny = [f"data.root={heldout_root}", "data.synthetic.sequence_frames=[24,20]", "data.synthetic.supersample=1",
+            "data.synthetic.hard_fraction=0.25", "data.synthetic.workers=1", "batch_size=4"]
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src")}
+    # seed 0's jobs only; the failed one has no test; a finished job is not tested again
+    assert test_heldout(sweep, "seed0-", "heldout", tmp_path, env, sys.executable, tiny) == ["seed0-0"]
+    assert test_heldout(sweep, "seed0-", "heldout", tmp_path, env, sys.executable, tiny) == []
+    record = read_heldout_json(sweep / "seed0-0")
+    assert record["fingerprint"] == dataset_fingerprint(heldout_generator(**TINY_HELDOUT))
+    assert set(record["test"]) == {"100", "101", "average"} and not (sweep / "seed1-0" / HELDOUT_FILE).exists()
+    # the job record carries the held-out test (its plots; no trajectories, no checkpoints)
+    assert set(archive_jobs(sweep, jobs)) == {"seed0-0", "seed0-1", "seed1-0"}
+    assert json.loads((jobs / "seed0-0" / HELDOUT_FILE).read_text()) == record
+    assert sorted(p.name for p in (jobs / "seed0-0" / TRAJECTORY_DIR).iterdir()) == ["100_topdown.png",
+                                                                                       "101_topdown.png"]
+    assert not (jobs / "seed0-0" / "checkpoints").exists()
+    # a held-out test added later reaches the record that was archived without it
+    (sweep / "seed1-0" / HELDOUT_FILE).write_text((sweep / "seed0-0" / HELDOUT_FILE).read_text())
+    assert archive_jobs(sweep, jobs) == ["seed1-0"] and (jobs / "seed1-0" / HELDOUT_FILE).is_file()

@@ -31,9 +31,11 @@ def _study(*args: str) -> list[str]:
 
 
 @pytest.mark.slow
-def test_killed_study_run_again_keeps_the_finished_jobs(tiny_dataset: Path, tmp_path: Path) -> None:
+def test_killed_study_run_again_keeps_the_finished_jobs(tiny_dataset: Path, tmp_path: Path,
+                                                        capsys: pytest.CaptureFixture[str]) -> None:
     sweep, results = tmp_path / "sweep", tmp_path / "results"
-    args = ["study.name=resume", "study.rows=[rgb,depth,early]", "study.start.use=false", "study.design=joint", f"sweep_dir={sweep}",
+    args = ["study.name=resume", "study.rows=[rgb,depth,early]", "study.seeds=[0]", "study.start.use=false",
+            "study.design=joint", "study.test.heldout=null", f"sweep_dir={sweep}",
             f"results_dir={results}", f"root_dir={tmp_path}", "--", *tiny_train_overrides(tiny_dataset, max_steps=1),
             "callbacks.image_panels=null", "callbacks.last_checkpoint=null"]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -67,6 +69,39 @@ def test_killed_study_run_again_keeps_the_finished_jobs(tiny_dataset: Path, tmp_
     assert study["sweep_dir"] == "sweep" and study["study"]["rows"] == ["rgb", "depth", "early"]
     assert study["command"].startswith("python -m fusionvo.study resume=true study.name=resume")
     assert study["code_digest"] and study["depth_start"] is None and study["finished_jobs"] == ["seed0-0", "seed0-1", "seed0-2"]
+
+    # one published job trained again gives its cells to the printed digits (here: exactly)
+    again = subprocess.run(_study("reproduce=seed0-1", *args), cwd=tmp_path, env=env, capture_output=True,
+                           text=True, timeout=400)
+    assert again.returncode == 0, again.stdout[-2000:] + again.stderr[-2000:]
+    record = json.loads((results / "reproduction" / "seed0-1.json").read_text())
+    assert record["same_printed"] and record["equal"] and record["row"] == "depth"
+    assert {row["cell"] for row in record["cells"]} >= {"test/t_rel", "test/rpe_trans", "test_depth/abs_rel"}
+    assert all(not str(part).startswith(str(tmp_path)) for part in record["command"])
+    assert "every cell prints the same at 2 digits" in again.stdout
+    from fusionvo.study.__main__ import main
+
+    with pytest.raises(SystemExit) as stop:
+        main(["reproduce=seed3-0", *args])
+    assert stop.value.code == 2 and "reproduce=seed3-0: no published job record" in capsys.readouterr().err
+
+
+def test_the_reproduction_compares_every_cell_at_the_reports_digits() -> None:
+    from fusionvo.study.reproduce import cells, compare_cells, start_digest
+
+    published = {"status": "ok", "test": {"average": {"t_rel": 12.334, "r_rel": 6.0, "ate_rmse": 10.0,
+                                                       "rpe_trans": 0.276, "rpe_rot": 0.178}},
+                 "test_depth": {"abs_rel": 0.1948}, "exchange": {"mean_exchangeable": 0.817}}
+    heldout = {"test": {"average": {"t_rel": 20.0, "r_rel": 7.0, "ate_rmse": 30.0, "rpe_trans": 0.2, "rpe_rot": 0.1}}}
+    found = cells(published, heldout)
+    assert found["test/t_rel"] == 12.334 and found["heldout/ate_rmse"] == 30.0 and found["exchanged"] == pytest.approx(81.7)
+    moved = {**found, "test/t_rel": 12.326, "test/rpe_trans": 0.286}
+    rows = {row["cell"]: row for row in compare_cells(found, moved)}
+    assert rows["test/t_rel"]["same_printed"] and not rows["test/t_rel"]["equal"]  # 12.33 both
+    assert not rows["test/rpe_trans"]["same_printed"]  # 0.28 against 0.29
+    assert rows["heldout/rpe_rot"]["equal"] and len(rows) == 12
+    assert start_digest("data/depth_start/cd4e8c6e21d63e779807/depth_start_866966fc4a53.ckpt") == "866966fc4a53"
+    assert start_digest(None) is None
 
 
 def test_a_job_is_kept_only_for_the_same_config_and_a_failure_only_unless_retried(tiny_dataset: Path,
@@ -160,12 +195,16 @@ def test_what_the_study_sets_itself_is_one_error_line(tmp_path: Path, capsys: py
                        (["study.design=joint", "study.pose_init=start", "study.start.use=false"],
                         "not with study.start.use=false"),
                        (["study.pose_init=start"], "with study.design=controlled expected one of none, trunks"),
-                       (["study.rows=[mlf,nope]"], "'nope' is no conf/variant/ option"), (["--quick"], "study=quick")):
+                       (["study.rows=[mlf,nope]"], "'nope' is no conf/variant/ option"), (["--quick"], "study=quick"),
+                       (["study.start.seeds=[0,0]"], "expected a list of distinct integers"),
+                       (["study.start.checkpoint=a.ckpt"], "is one start: not with study.start.seeds=[0, 1]"),
+                       (["study.test.heldout=nope"], "study.test.heldout=nope: expected a conf/data option")):
         with pytest.raises(SystemExit) as stop:
             main(["dry_run=true", f"root_dir={tmp_path}", *args])
         assert stop.value.code == 2 and says in capsys.readouterr().err, args
     # the printed commands are those the study runs, the start included (its path is known only later)
-    assert main(["dry_run=true", f"root_dir={tmp_path}", "study.design=joint", "study.pose_init=start"]) == 0
+    assert main(["dry_run=true", f"root_dir={tmp_path}", "study.design=joint", "study.pose_init=start",
+                 "study.start.seeds=[0]"]) == 0
     assert "model.depth_init=<depth start> model.depth_frozen_steps=200 model.pose_init=<depth start>" in \
         capsys.readouterr().out
     assert main(["dry_run=true", f"root_dir={tmp_path}", "study.design=joint", "study.start.use=false"]) == 0
@@ -175,6 +214,35 @@ def test_what_the_study_sets_itself_is_one_error_line(tmp_path: Path, capsys: py
             "data.batch_size=4"]
     study, _, _ = load_study(["study.rows=[mlf]"], grid)
     assert depth_start_overrides(study.overrides) == (["data.batch_size=4"], grid[:3])
+
+
+def test_each_seed_belongs_to_one_of_the_starts_and_each_start_to_its_own_seed(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    from fusionvo.study import compose_job, jobs, load_study, runner
+    from fusionvo.study.__main__ import main
+    from fusionvo.study.checkout import study_code
+
+    study, _, _ = load_study(["study.seeds=[0,1,2,3,4]", "study.start.seeds=[7,8]"])
+    assert [study.start_seed(s) for s in study.seeds] == [7, 8, 7, 8, 7]  # start.seeds[seed % 2]
+    assert study.seeds_of_start(8) == [1, 3] and study.as_config()["start"]["seeds"] == [7, 8]
+    starts = {7: tmp_path / "start7.ckpt", 8: tmp_path / "start8.ckpt"}
+    for job in jobs(study, starts)[::10]:  # the first row of every seed
+        cfg = compose_job(job, root_dir=tmp_path)
+        assert cfg.model.depth_init == cfg.model.pose_init == str(starts[study.start_seed(job.seed)])
+    # each start is trained from the study's start overrides with its own seed
+    trained = []
+    monkeypatch.setattr(runner, "ensure_depth_start", lambda overrides, **_: (
+        trained.append(list(overrides)) or tmp_path / f"{overrides[-1]}.ckpt", {"reused": False}))
+    for seed in (7, 8):
+        ckpt, record = runner.resolve_start(study, tmp_path, study_code(None), seed)
+        assert ckpt == tmp_path / f"seed={seed}.ckpt" and record["seed"] == seed
+        assert record["job_seeds"] == study.seeds_of_start(seed)
+    assert trained == [["seed=7"], ["seed=8"]]
+    # the dry run names each seed's start
+    assert main(["dry_run=true", f"root_dir={tmp_path}", "study.seeds=[0,1]"]) == 0
+    out = capsys.readouterr().out
+    assert "seed=0 " in out and "model.depth_init=<depth start of seed 0>" in out
+    assert "model.depth_init=<depth start of seed 1>" in out and "fusionvo.heldout" in out
 
 
 # --------------------------------------------------------------------------------- job records

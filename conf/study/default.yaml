@@ -22,6 +22,9 @@ start:
   experiment: depth_pretrain
   # A checkpoint file to start from instead of the cached pretraining (relative to the checkout).
   checkpoint: null
+  # One shared start per seed, each a block: job seed s starts from seeds[s % len(seeds)], so the rows
+  # of a seed are paired within one start and the intervals span starts as well as pose-net seeds.
+  seeds: [0, 1]
 
 # joint only: from the start, the depth net is held for this many first steps: the untrained pose net's
 # first poses otherwise undo it (mlf: test abs_rel 0.279 without, 0.205 with; experiments/results/depth_start_cpu.md).
@@ -36,7 +39,7 @@ pose_init: null
 # strategy), mlf without channel exchange, and two oracle rows fed the true depth.
 rows: [rgb, depth, early, late, middle, mlf, attention, mlf_exchange_none, mlf_gt_depth, early_gt_depth]
 # One multirun per seed (jobs seed<S>-<n>): a study stopped part-way holds whole seeds.
-seeds: [0]
+seeds: [0, 1, 2, 3]
 # More fusionvo.train overrides for every job and for the start (not the row or sweep ones);
 # `python -m fusionvo.study -- KEY=VALUE ...` appends to them.
 overrides: []
@@ -46,3 +49,8 @@ test:
   protocol: test_split
   # A held-out test data config (a conf/data option) for a later protocol; null: the training data's own.
   data: null
+  # The held-out test: after its seed's multirun, each job's checkpoints/best.ckpt runs over these
+  # drives (a conf/data option; fusionvo.heldout) into <job>/heldout.json. null: no held-out test.
+  heldout: heldout
+  # More fusionvo.heldout overrides (conf/heldout.yaml), e.g. [batch_size=16].
+  heldout_overrides: []

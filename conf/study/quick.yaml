@@ -6,6 +6,10 @@ defaults:
   - _self_
 
 name: fusion_study_quick
+start:
+  seeds: [0]
+test:
+  heldout: null
 overrides:
   - data.root=${paths.data_dir}/synthetic_study_quick
   - data.synthetic.height=64

@@ -12,11 +12,9 @@ import dataclasses
 import json
 from collections.abc import Sequence
 
+from fusionvo.heldout import HELDOUT_FILE
 from fusionvo.report.records import JobRun, condition_block, metric_block
 from fusionvo.report.table import ReportTable, build_table
-
-#: The file fusionvo.heldout writes into a job's run directory.
-HELDOUT_FILE = "heldout.json"
 
 
 def heldout_runs(runs: Sequence[JobRun]) -> list[JobRun]:

@@ -7,24 +7,28 @@ steps, pose start rule, rows, seeds, overrides, results name, commit); the modul
 - :mod:`fusionvo.study.start`: the shared start, trained once and cached by fingerprint;
 - :mod:`fusionvo.study.checkout`: the code that trains it (this checkout, or a worktree of ``study.commit``);
 - :mod:`fusionvo.study.records`: job records copied to and from ``experiments/results/<name>/jobs/``;
-- :mod:`fusionvo.study.runner`: start, multiruns, report, publish.
+- :mod:`fusionvo.study.runner`: starts, multiruns, held-out tests, report, publish;
+- :mod:`fusionvo.study.reproduce`: one published job trained again and its cells compared.
+
+The names of :mod:`fusionvo.study.start` load on first use, so ``python -m fusionvo.study.start`` runs
+that module fresh.
 """
 
+from typing import Any
+
 from fusionvo.study.spec import Job, Options, Study, compose_job, jobs, load_study, multirun_command
-from fusionvo.study.start import (
-    CHECKPOINT_NAME,
-    FINGERPRINT_SECTIONS,
-    PRETRAIN_EXPERIMENT,
-    RECORD_NAME,
-    cached_depth_start,
-    compose_pretrain_config,
-    depth_start_fingerprint,
-    depth_weights_digest,
-    ensure_depth_start,
-    named_by_weights,
-    run_pretrain,
-    start_identity,
-)
+
+_START_NAMES = ("CHECKPOINT_NAME", "FINGERPRINT_SECTIONS", "PRETRAIN_EXPERIMENT", "RECORD_NAME", "cached_depth_start",
+                "compose_pretrain_config", "depth_start_fingerprint", "depth_weights_digest", "ensure_depth_start",
+                "named_by_weights", "run_pretrain", "start_identity")
+
+
+def __getattr__(name: str) -> Any:
+    if name in _START_NAMES:
+        from fusionvo.study import start
+
+        return getattr(start, name)
+    raise AttributeError(f"module 'fusionvo.study' has no attribute {name!r}")
 
 __all__ = [
     "CHECKPOINT_NAME", "FINGERPRINT_SECTIONS", "PRETRAIN_EXPERIMENT", "RECORD_NAME", "Job", "Options", "Study",

@@ -18,8 +18,11 @@ from pathlib import Path
 from typing import Any
 
 # Enough for the report and for a resume elsewhere (the config hash re-roots paths below the checkout).
-JOB_RECORD_FILES = ("metrics.json", "config.yaml", ".hydra/config.yaml", ".hydra/overrides.yaml", ".hydra/hydra.yaml")
+JOB_RECORD_FILES = ("metrics.json", "heldout.json", "config.yaml", ".hydra/config.yaml", ".hydra/overrides.yaml",
+                    ".hydra/hydra.yaml")
 JOB_RECORD_DIRS = ("trajectories",)
+#: Of the held-out test's folder, its plots only: its trajectories (0.5 MB a job) stay in the sweep.
+JOB_RECORD_GLOBS = ("heldout/*.png",)
 
 
 def is_finished(job: Path) -> bool:
@@ -78,6 +81,19 @@ def _copy_record(job: Path, into: Path) -> None:
     for name in JOB_RECORD_DIRS:
         if (job / name).is_dir():
             shutil.copytree(job / name, into / name)
+    for pattern in JOB_RECORD_GLOBS:
+        for path in sorted(job.glob(pattern)):
+            (into / path.relative_to(job)).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(path, into / path.relative_to(job))
+
+
+def _same_record(job: Path, target: Path) -> bool:
+    """Whether ``target`` holds ``job``'s metrics.json and heldout.json as they are now."""
+    for name in ("metrics.json", "heldout.json"):
+        here, there = job / name, target / name
+        if here.is_file() != there.is_file() or (here.is_file() and here.read_bytes() != there.read_bytes()):
+            return False
+    return True
 
 
 def archive_jobs(sweep_dir: Path, jobs_dir: Path) -> list[str]:
@@ -89,8 +105,7 @@ def archive_jobs(sweep_dir: Path, jobs_dir: Path) -> list[str]:
     copied = []
     for job in finished_jobs(sweep_dir):
         target = jobs_dir / job.name
-        if (target / "metrics.json").is_file() and \
-                (target / "metrics.json").read_bytes() == (job / "metrics.json").read_bytes():
+        if _same_record(job, target):
             continue
         replace_folder(target, lambda tmp, job=job: _copy_record(job, tmp))
         copied.append(job.name)

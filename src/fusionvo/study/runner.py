@@ -25,6 +25,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from fusionvo.heldout import HELDOUT_FILE
 from fusionvo.study.checkout import WORKTREES, Code, checkout_root, study_code
 from fusionvo.study.records import (
     archive_jobs,
@@ -39,7 +40,8 @@ from fusionvo.utils.atomic import atomic_path, atomic_write_text
 
 ARCHIVE_EVERY_SECONDS = 60
 START_PLACEHOLDER = "<depth start>"  # a dry run's start: its path is known once it is cached or trained
-START_RECORD_KEYS = ("checkpoint", "fingerprint", "depth_weights_sha256", "reused", "wall_seconds", "test_depth")
+START_RECORD_KEYS = ("checkpoint", "fingerprint", "depth_weights_sha256", "code_digest", "reused", "wall_seconds",
+                     "test_depth")
 
 
 def portable(value: Any, root: Path) -> Any:
@@ -69,8 +71,9 @@ def start_in_worktree(code: Code, overrides: Sequence[str], root: Path, experime
     return Path(result["checkpoint"]), result["record"]
 
 
-def resolve_start(study: Study, root: Path, code: Code) -> tuple[Path | None, dict | None]:
-    """The start every job gets (``study.start``) and what study.json records of it."""
+def resolve_start(study: Study, root: Path, code: Code, start_seed: int | None = None) -> tuple[Path | None, dict | None]:
+    """The start the jobs of ``start_seed`` get (``study.start``; None: the only start) and what
+    study.json records of it."""
     if not study.start_use:
         return None, None
     if study.start_checkpoint is not None:
@@ -82,14 +85,18 @@ def resolve_start(study: Study, root: Path, code: Code) -> tuple[Path | None, di
     if left_out:
         print(f"[study] depth start: the study's row and sweep overrides are not applied to it: {' '.join(left_out)}",
               flush=True)
+    seed = study.start_seeds[0] if start_seed is None else start_seed
+    kept = [*kept, f"seed={seed}"]
     if code.worktree:
         ckpt, record = start_in_worktree(code, kept, root, study.start_experiment)
     else:
         ckpt, record = ensure_depth_start(kept, root_dir=root, experiment=study.start_experiment)
     summary = {key: record.get(key) for key in START_RECORD_KEYS}
     summary["checkpoint"] = str(ckpt)
-    print(f"[study] depth start: {ckpt} ({'reused' if record['reused'] else 'trained now'})", flush=True)
-    return ckpt, {**summary, "source": f"experiment={study.start_experiment}"}
+    print(f"[study] depth start of seed {seed}: {ckpt} ({'reused' if record['reused'] else 'trained now'})",
+          flush=True)
+    return ckpt, {**summary, "seed": seed, "job_seeds": study.seeds_of_start(seed),
+                  "source": f"experiment={study.start_experiment} seed={seed}"}
 
 
 def run_archiving(command: Sequence[str], sweep_dir: Path, jobs_dir: Path, cwd: Path,
@@ -105,6 +112,41 @@ def run_archiving(command: Sequence[str], sweep_dir: Path, jobs_dir: Path, cwd: 
             print(f"[study] job record kept: {jobs_dir / job}", flush=True)
         if returncode is not None:
             return returncode
+
+
+def heldout_command(job: Path, data: str, python: str = "python", overrides: Sequence[str] = ()) -> list[str]:
+    """``fusionvo.heldout`` of a job's saved checkpoint (``checkpoints/best.ckpt``) into the job folder."""
+    return [python, "-m", "fusionvo.heldout", f"ckpt={job / 'checkpoints' / 'best.ckpt'}", f"out_dir={job}",
+            f"data={data}", "progress=false", *overrides]
+
+
+def test_heldout(sweep_dir: Path, prefix: str, data: str, root: Path, env: dict[str, str] | None = None,
+                 python: str = sys.executable, overrides: Sequence[str] = ()) -> list[str]:
+    """The held-out test of every finished job of ``sweep_dir`` named ``prefix*`` that has no ``heldout.json``
+    yet: its ``checkpoints/best.ckpt`` on the drives of ``conf/data/<data>.yaml``, in the study's code.
+
+    A job without that checkpoint (a failed one, or a record restored without its checkpoints) is named
+    and left without; a failed evaluation is named and the study goes on.
+
+    Returns:
+        The names of the jobs tested now.
+    """
+    tested = []
+    for job in finished_jobs(sweep_dir):
+        if not job.name.startswith(prefix) or (job / HELDOUT_FILE).is_file():
+            continue
+        if json.loads((job / "metrics.json").read_text()).get("status") != "ok":
+            continue
+        if not (job / "checkpoints" / "best.ckpt").is_file():
+            print(f"[study] {job.name}: no checkpoints/best.ckpt here: no held-out test", flush=True)
+            continue
+        print(f"[study] {job.name}: held-out test", flush=True)
+        done = subprocess.run(heldout_command(job, data, python, overrides), cwd=root, env=env)
+        if done.returncode == 0 and (job / HELDOUT_FILE).is_file():
+            tested.append(job.name)
+        else:
+            print(f"[study] {job.name}: the held-out test exited with {done.returncode}", file=sys.stderr, flush=True)
+    return tested
 
 
 def _copy_file(source: Path, target: Path) -> Path:
@@ -177,20 +219,37 @@ def run(study: Study, options: Options, command: Sequence[str] = (), config: str
     python = sys.executable
     if options.dry_run:
         start = None if not study.start_use else study.start_checkpoint or START_PLACEHOLDER
+        if study.start_use and study.start_checkpoint is None and len(study.start_seeds) > 1:
+            start = {seed: f"<depth start of seed {seed}>" for seed in study.start_seeds}
         print(f"[study] {config}: code {code.root} at {code.commit or 'no commit'}; sweep {sweep_dir}")
         for seed in study.seeds:
             print(" ".join(multirun_command(study, seed, sweep_dir, start, options.retry_failed, python)))
         print("  " + ", ".join(f"{job.name}: {job.row}" for job in jobs(study, start, options.retry_failed)))
+        if study.test_heldout:
+            print(f"  then each job's checkpoint on the held-out drives: "
+                  f"{' '.join(heldout_command(Path('<job>'), study.test_heldout, python, study.test_heldout_overrides))}")
+        if options.reproduce:
+            print(f"  reproduce={options.reproduce}: that job alone, trained again and compared with "
+                  f"{results_dir / 'jobs' / str(options.reproduce)}")
         return 0
+    if options.reproduce:
+        from fusionvo.study.reproduce import reproduce
+
+        return reproduce(study, str(options.reproduce), root, results_dir, code, resolve_start, python)
     commands: list[list[str]] | None = None
+    starts: dict[int, tuple[Path | None, dict | None]] = {}
     if options.report_only:  # nothing resolved or trained here: say what the jobs themselves hold
         depth_start, seeds = jobs_starts_and_seeds(sweep_dir)
     else:
-        depth_init, depth_start = resolve_start(study, root, code)
         seeds = list(study.seeds)
-        commands = [multirun_command(study, seed, sweep_dir, depth_init, options.retry_failed, python)
-                    for seed in study.seeds]
-        for train_command in commands:
+        commands = []
+        for seed in study.seeds:
+            start_seed = study.start_seed(seed)
+            if start_seed not in starts:  # each start is trained (or found) when its first seed is due
+                starts[start_seed] = resolve_start(study, root, code, start_seed)
+            depth_init = starts[start_seed][0]
+            train_command = multirun_command(study, seed, sweep_dir, depth_init, options.retry_failed, python)
+            commands.append(train_command)
             print(f"[study] training: {' '.join(train_command)}", flush=True)
             returncode = run_archiving(train_command, sweep_dir, jobs_dir, root, env)
             # a failed job is recorded in its metrics.json and the sweep goes on (exit 1 at its end);
@@ -198,6 +257,15 @@ def run(study: Study, options: Options, command: Sequence[str] = (), config: str
             if returncode != 0 and not any(sweep_dir.glob("*/metrics.json")):
                 print(f"[study] fusionvo.train exited with {returncode} and wrote no job: stopping", file=sys.stderr)
                 return returncode
+            if study.test_heldout:
+                test_heldout(sweep_dir, f"seed{seed}-", study.test_heldout, root, env, python,
+                             study.test_heldout_overrides)
+                archive_jobs(sweep_dir, jobs_dir)
+        depth_start = [record for _, record in starts.values()] if study.start_use else None
+        if depth_start is not None and len(depth_start) == 1:
+            depth_start = depth_start[0]
+    if study.test_heldout and options.report_only:
+        test_heldout(sweep_dir, "", study.test_heldout, root, env, python, study.test_heldout_overrides)
 
     from fusionvo.report import make_report
 
@@ -217,6 +285,8 @@ def run(study: Study, options: Options, command: Sequence[str] = (), config: str
         "code_root": code.root if code.worktree else None,
         "date": stamp,
         "depth_start": depth_start,
+        "start_seeds": list(study.start_seeds) if study.start_use else None,
+        "test": {"protocol": study.test_protocol, "heldout": study.test_heldout},
         "design": study.design,
         "depth_frozen_steps": study.depth_frozen_steps if depth_start and study.design == "joint" else None,
         "pose_init": study.pose_init,

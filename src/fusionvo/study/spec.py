@@ -7,11 +7,15 @@
 the keys the study sets itself are refused among those overrides, so study.json says what ran.
 ``design: controlled`` adds ``model.freeze_depth=true`` (:mod:`fusionvo.controlled`) in place of the
 frozen first steps, and its pose start is one rule for every row (``trunks``).
+
+Starts are blocks: ``study.start.seeds`` trains one shared start per seed, and job seed ``s`` starts from
+``start.seeds[s % len(start.seeds)]`` (:meth:`Study.start_seed`), so every seed of every row belongs to
+one start and the rows of a seed are paired within it.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -25,6 +29,8 @@ POSE_INITS = ("none", "start", "trunks")
 #: The pose start of a design whose ``study.pose_init`` is null; those a design allows.
 DESIGN_POSE_INITS = {"joint": ("none", POSE_INITS), "controlled": ("trunks", ("none", "trunks"))}
 TEST_PROTOCOLS = ("test_split",)
+#: A job's start: one checkpoint for every seed, one per seed (:meth:`Study.start_seed` picks), or none.
+Starts = str | Path | Mapping[int, str | Path] | None
 #: Override keys the study sets from its own keys: given among ``study.overrides`` they are refused.
 STUDY_SET_KEYS = {
     "experiment": "study.experiment", "variant": "study.rows", "seed": "study.seeds",
@@ -49,6 +55,7 @@ class Study:
     start_use: bool
     start_experiment: str
     start_checkpoint: str | None
+    start_seeds: tuple[int, ...]
     depth_frozen_steps: int
     pose_init: str
     rows: tuple[str, ...]
@@ -56,6 +63,8 @@ class Study:
     overrides: tuple[str, ...]
     test_protocol: str
     test_data: str | None
+    test_heldout: str | None
+    test_heldout_overrides: tuple[str, ...] = ()
 
     @classmethod
     def from_config(cls, node: DictConfig, extra: Sequence[str] = ()) -> Study:
@@ -71,18 +80,19 @@ class Study:
             node.pop("overrides", None)  # train overrides keep their ${...} for fusionvo.train to resolve
         raw: dict[str, Any] = OmegaConf.to_container(node, resolve=True)
         start, test = raw.get("start") or {}, raw.get("test") or {}
-        seeds = raw.get("seeds")
-        if isinstance(seeds, int):
-            seeds = [seeds]
+        seeds, start_seeds = raw.get("seeds"), start.get("seeds", [0])
+        seeds, start_seeds = ([v] if isinstance(v, int) else v for v in (seeds, start_seeds))
         study = cls(
             name=str(raw.get("name") or ""), experiment=str(raw.get("experiment") or ""),
             design=str(raw.get("design")), commit=None if raw.get("commit") is None else str(raw["commit"]),
             start_use=bool(start.get("use", True)), start_experiment=str(start.get("experiment") or ""),
-            start_checkpoint=start.get("checkpoint"), depth_frozen_steps=raw.get("depth_frozen_steps"),
+            start_checkpoint=start.get("checkpoint"), start_seeds=tuple(start_seeds or ()),
+            depth_frozen_steps=raw.get("depth_frozen_steps"),
             pose_init=str(raw.get("pose_init") or DESIGN_POSE_INITS.get(str(raw.get("design")), ("none",))[0]),
             rows=tuple(raw.get("rows") or ()),
             seeds=tuple(seeds or ()), overrides=tuple(str(o) for o in overrides),
-            test_protocol=str(test.get("protocol")), test_data=test.get("data"),
+            test_protocol=str(test.get("protocol")), test_data=test.get("data"), test_heldout=test.get("heldout"),
+            test_heldout_overrides=tuple(str(o) for o in test.get("heldout_overrides") or ()),
         )
         study.check()
         return study
@@ -109,6 +119,16 @@ class Study:
             raise ValueError(f"study.rows={list(self.rows)}: expected a list of conf/variant/ options")
         if not self.seeds or not all(isinstance(s, int) and not isinstance(s, bool) for s in self.seeds):
             raise ValueError(f"study.seeds={list(self.seeds)}: expected a list of integers, e.g. [0,1,2]")
+        if not self.start_seeds or not all(isinstance(s, int) and not isinstance(s, bool) for s in self.start_seeds) \
+                or len(set(self.start_seeds)) != len(self.start_seeds):
+            raise ValueError(f"study.start.seeds={list(self.start_seeds)}: expected a list of distinct integers, "
+                             "one shared start each, e.g. [0,1]")
+        if self.start_checkpoint is not None and len(self.start_seeds) > 1:
+            raise ValueError(f"study.start.checkpoint={self.start_checkpoint} is one start: not with "
+                             f"study.start.seeds={list(self.start_seeds)} (give one seed, or no checkpoint)")
+        if self.test_heldout is not None and not (Path(CONF_DIR) / "data" / f"{self.test_heldout}.yaml").is_file():
+            raise ValueError(f"study.test.heldout={self.test_heldout}: expected a conf/data option of held-out "
+                             "drives (heldout), or null")
         if self.test_protocol not in TEST_PROTOCOLS or self.test_data is not None:
             raise ValueError(f"study.test: protocol={self.test_protocol}, data={self.test_data}: "
                              f"today's protocol is test_split with data null (the training data's test split)")
@@ -121,9 +141,22 @@ class Study:
         """The study in the shape of its YAML (study.json records it)."""
         flat = asdict(self)
         start = {"use": flat.pop("start_use"), "experiment": flat.pop("start_experiment"),
-                 "checkpoint": flat.pop("start_checkpoint")}
-        test = {"protocol": flat.pop("test_protocol"), "data": flat.pop("test_data")}
+                 "checkpoint": flat.pop("start_checkpoint"), "seeds": list(flat.pop("start_seeds"))}
+        test = {"protocol": flat.pop("test_protocol"), "data": flat.pop("test_data"),
+                "heldout": flat.pop("test_heldout"), "heldout_overrides": list(flat.pop("test_heldout_overrides"))}
         return {**{k: list(v) if isinstance(v, tuple) else v for k, v in flat.items()}, "start": start, "test": test}
+
+    def start_seed(self, seed: int) -> int:
+        """The seed of the shared start job seed ``seed`` trains from: ``start.seeds[seed % len]``.
+
+        >>> Study.from_config(compose_study(["study.start.seeds=[0,1]"])[0].study).start_seed(3)
+        1
+        """
+        return self.start_seeds[seed % len(self.start_seeds)]
+
+    def seeds_of_start(self, start_seed: int) -> list[int]:
+        """The study's job seeds that train from the start of ``start_seed``."""
+        return [seed for seed in self.seeds if self.start_seed(seed) == start_seed]
 
 
 @dataclass(frozen=True)
@@ -138,6 +171,7 @@ class Options:
     archive_only: bool = False
     dry_run: bool = False
     root_dir: str | None = None
+    reproduce: str | None = None
 
     @classmethod
     def from_config(cls, cfg: DictConfig) -> Options:
@@ -206,9 +240,15 @@ class Job:
     overrides: tuple[str, ...]
 
 
-def job_overrides(study: Study, seed: int, start: str | Path | None, retry_failed: bool = False) -> list[str]:
-    """The overrides every job of ``seed`` gets besides its row; ``start``: the start's checkpoint (None:
-    fresh depth nets). ``study.overrides`` come last."""
+def start_of(study: Study, seed: int, start: Starts) -> str | Path | None:
+    """The checkpoint job seed ``seed`` starts from: ``start`` itself, or its entry for the seed's start."""
+    return start.get(study.start_seed(seed)) if isinstance(start, Mapping) else start
+
+
+def job_overrides(study: Study, seed: int, start: Starts, retry_failed: bool = False) -> list[str]:
+    """The overrides every job of ``seed`` gets besides its row; ``start``: the start's checkpoint, or
+    one per start seed (None: fresh depth nets). ``study.overrides`` come last."""
+    start = start_of(study, seed, start)
     frozen = ["model.freeze_depth=true"] if study.design == "controlled" else \
         [f"model.depth_frozen_steps={study.depth_frozen_steps}"]
     started = [f"model.depth_init={start}", *frozen] if start is not None else []
@@ -220,13 +260,13 @@ def job_overrides(study: Study, seed: int, start: str | Path | None, retry_faile
     ]
 
 
-def jobs(study: Study, start: str | Path | None, retry_failed: bool = False) -> list[Job]:
+def jobs(study: Study, start: Starts, retry_failed: bool = False) -> list[Job]:
     """Every job of the study, seed by seed, rows in order (Hydra's job numbers within a seed)."""
     return [Job(row, seed, f"seed{seed}-{num}", (f"variant={row}", *job_overrides(study, seed, start, retry_failed)))
             for seed in study.seeds for num, row in enumerate(study.rows)]
 
 
-def multirun_command(study: Study, seed: int, sweep_dir: Path, start: str | Path | None,
+def multirun_command(study: Study, seed: int, sweep_dir: Path, start: Starts,
                      retry_failed: bool = False, python: str = "python") -> list[str]:
     """The ``fusionvo.train`` multirun of one seed: every row, jobs ``seed<S>-<n>`` in ``sweep_dir``.
 

@@ -208,7 +208,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     """``python -m fusionvo.study.start OUT ROOT EXPERIMENT [OVERRIDE ...]``: :func:`ensure_depth_start`
     with this code, ``{"checkpoint", "record"}`` written to the JSON file ``OUT`` (how a study runs the
     start of ``study.commit`` with that commit's code)."""
-    out, root, experiment, *overrides = list(sys.argv[1:] if argv is None else argv)
+    args = list(sys.argv[1:] if argv is None else argv)
+    if len(args) < 3:
+        print("error: usage: python -m fusionvo.study.start OUT.json ROOT EXPERIMENT [OVERRIDE ...]", file=sys.stderr)
+        return 2
+    out, root, experiment, *overrides = args
     ckpt, record = ensure_depth_start(overrides, root_dir=root, experiment=experiment)
     atomic_write_text(out, json.dumps({"checkpoint": str(ckpt), "record": record}, default=str) + "\n")
     return 0
