@@ -35,8 +35,10 @@ progress_bar:
   _target_: fusionvo.callbacks.progress.RunProgressBar
   refresh_rate: 1
 run_plan:
-  # the planned steps up front, then the measured time a step and the estimated end
+  # the planned steps up front, then the measured time a step and the estimated end, and a
+  # progress line every every_s seconds (for output that goes to a file)
   _target_: fusionvo.callbacks.progress.RunPlan
+  every_s: 300
 model_summary:
   _target_: fusionvo.callbacks.summary.ParameterSummary
   max_depth: 1

@@ -2,7 +2,8 @@
 
 :class:`RunPlan` logs the planned steps when training starts and, after a few steps, the measured time a
 step and the estimated total; a CPU run planned for more than an hour also says how long and points to
-``experiment=synthetic_quick``. :class:`RunProgressBar` is Lightning's rich bar with the run's step and
+``experiment=synthetic_quick``. Then it logs the step, the time a step and the time left every
+``every_s`` seconds, so a run whose output goes to a file (no live bar there) shows its progress too. :class:`RunProgressBar` is Lightning's rich bar with the run's step and
 ETA beside the epoch's.
 """
 
@@ -101,13 +102,16 @@ def _val_every(trainer: pl.Trainer) -> int | None:
 
 
 class RunPlan(pl.Callback):
-    """Logs the plan up front and the estimated total once ``estimate_after`` steps are measured."""
+    """Logs the plan up front, the estimated total once ``estimate_after`` steps are measured, and then
+    the progress every ``every_s`` seconds of training (None: never)."""
 
-    def __init__(self, estimate_after: int = WARMUP_STEPS + 3) -> None:
+    def __init__(self, estimate_after: int = WARMUP_STEPS + 3, every_s: float | None = 300.0) -> None:
         self.estimate_after = estimate_after
+        self.every_s = every_s
         self.clock = StepClock()
         self.total: int | None = None
         self._estimated = False
+        self._last_report = 0.0
 
     def on_train_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         self.total = planned_steps(trainer)
@@ -124,9 +128,13 @@ class RunPlan(pl.Callback):
     def on_train_batch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule, *args: Any) -> None:
         self.clock.steps.stop()
         measured = len(self.clock.step_seconds)
-        if self._estimated or measured < self.estimate_after or not trainer.is_global_zero or not self.total:
+        if measured < self.estimate_after or not trainer.is_global_zero or not self.total:
+            return
+        if self._estimated:
+            self._report_progress(trainer)
             return
         self._estimated = True
+        self._last_report = time.monotonic()
         per_step = self.clock.seconds_per_step() or 0.0
         left = self.clock.remaining(trainer.global_step, self.total, _val_every(trainer)) or 0.0
         ends = (dt.datetime.now() + dt.timedelta(seconds=left)).strftime("%H:%M")
@@ -135,6 +143,17 @@ class RunPlan(pl.Callback):
         if trainer.accelerator.__class__.__name__ == "CPUAccelerator" and left > LONG_CPU_RUN_S:
             log.warning("this CPU run takes about %s; experiment=synthetic_quick trains the CPU recipe "
                         "(330 steps at 64x192) in minutes", format_duration(left))
+
+    def _report_progress(self, trainer: pl.Trainer) -> None:
+        now = time.monotonic()
+        if self.every_s is None or now - self._last_report < self.every_s or trainer.global_step >= self.total:
+            return
+        self._last_report = now
+        left = self.clock.remaining(trainer.global_step, self.total, _val_every(trainer)) or 0.0
+        ends = (dt.datetime.now() + dt.timedelta(seconds=left)).strftime("%H:%M")
+        log.info("progress: step %d/%d (%d %%), %.2f s a step, %s left (ends about %s)", trainer.global_step,
+                 self.total, 100 * trainer.global_step // self.total, self.clock.seconds_per_step() or 0.0,
+                 format_duration(left), ends)
 
     def on_validation_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         if trainer.state.fn == "fit":
