@@ -75,7 +75,7 @@ def test_killed_study_run_again_keeps_the_finished_jobs(tiny_dataset: Path, tmp_
                            text=True, timeout=400)
     assert again.returncode == 0, again.stdout[-2000:] + again.stderr[-2000:]
     record = json.loads((results / "reproduction" / "seed0-1.json").read_text())
-    assert record["same_printed"] and record["equal"] and record["row"] == "depth"
+    assert record["same_printed"] and record["equal"] and record["same_config"] and record["row"] == "depth"
     assert {row["cell"] for row in record["cells"]} >= {"test/t_rel", "test/rpe_trans", "test_depth/abs_rel"}
     assert all(not str(part).startswith(str(tmp_path)) for part in record["command"])
     assert "every cell prints the same at 2 digits" in again.stdout

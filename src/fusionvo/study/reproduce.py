@@ -5,8 +5,8 @@ job's shared start and checks that its depth weights are the ones the published 
 12-digit digest in its ``model.depth_init`` name), trains the job afresh into
 ``logs/study/<name>/reproduce/<job>/`` with the study's code, runs its held-out test, and prints every cell
 the report shows beside the published one: the test averages of the odometry metrics, the depth abs_rel and
-the exchanged fraction, the held-out averages, at the report's digits and exactly. The comparison is
-written to ``<results>/reproduction/<job>.json``.
+the exchanged fraction, the held-out averages, at the report's digits and exactly, and says whether the
+job composed to the published config hash. The comparison is written to ``<results>/reproduction/<job>.json``.
 """
 
 from __future__ import annotations
@@ -107,9 +107,14 @@ def reproduce(study: Study, job_name: str, root: Path, results_dir: Path, code: 
                        cwd=root, env=code.env())
     reproduced = json.loads((out / "metrics.json").read_text())
     rows = compare_cells(cells(published, heldout_published), cells(reproduced, _read(out / HELDOUT_FILE)))
+    same_config = reproduced.get("config_hash") == published.get("config_hash")
+    if not same_config:
+        print(f"[reproduce] {job_name}: the job trained here has config hash {reproduced.get('config_hash')}, the "
+              f"published one {published.get('config_hash')}: another config (a changed default or override)",
+              flush=True)
     _print_rows(job_name, rows)
     same = all(row["same_printed"] for row in rows)
-    record = {"job": job_name, "row": job.row, "seed": job.seed, "same_printed": same,
+    record = {"job": job_name, "row": job.row, "seed": job.seed, "same_printed": same, "same_config": same_config,
               "equal": all(row["equal"] for row in rows), "digits": DIGITS, "cells": rows,
               "start_digest": have, "published_commit": published.get("provenance", {}).get("commit"),
               "commit": code.commit, "code_digest": code.digest(),
