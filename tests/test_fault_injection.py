@@ -217,6 +217,10 @@ CASES: dict[str, Case] = {
     "train-unknown-fusion": Case("train", lambda f: quick_train(f, "fusion=rgbd"), lambda f: ["fusion", "rgbd"]),
     "train-unknown-key": Case("train", lambda f: quick_train(f, "trainer.max_stepz=1"),
                               lambda f: ["trainer.max_stepz"]),
+    "train-height-not-a-multiple-of-32": Case("train", lambda f: quick_train(f, "data.height=100"),
+                                              lambda f: ["data.height=100", "multiple of 32"]),
+    "train-kitti-root-missing": Case("train", lambda f: quick_train(f, "data.root=/nonexistent/kitti"),
+                                     lambda f: ["data.root", "/nonexistent/kitti", "not a directory"]),
     "train-kitti-without-root": Case("train", lambda f: ["data=kitti", f"hydra.run.dir={f.tmp / 'run'}"],
                                      lambda f: ["data.root"]),
     # ---------------------------------------------------------------------- train: checkpoints

@@ -476,14 +476,8 @@ def test_optuna_sweep_through_the_submitit_local_launcher(tiny_dataset: Path, tm
 # ---------------------------------------------------------------------------- config errors
 
 
-@pytest.mark.parametrize(
-    "args,message",
-    [
-        (["fusion=rgbd"], "error: unknown fusion option 'rgbd'"),
-        (["data.height=100"], "error: data.height=100: expected a multiple of 32, at least 64"),
-        (["data=kitti", "data.root=/nonexistent/kitti"], "error: data.root='/nonexistent/kitti': not a directory"),
-    ],
-)
+# one real process here; tests/test_fault_injection.py holds the other bad inputs, run in-process
+@pytest.mark.parametrize("args,message", [(["fusion=rgbd"], "error: unknown fusion option 'rgbd'")])
 def test_config_errors_are_one_line_and_exit_code_2(args: list[str], message: str, tmp_path: Path) -> None:
     result = run_train_cli([*args, f"hydra.run.dir={tmp_path / 'run'}"], cwd=tmp_path, timeout=120)
     assert result.returncode == 2, result.stdout[-2000:] + result.stderr[-2000:]
