@@ -339,3 +339,33 @@ def test_held_out_drives_are_a_table_of_their_own_where_the_primary_comparison_i
     assert "-2.00" in row and "primary" in row
     # the old protocol's table is still the report's first
     assert result["table"].sequences == list(SEQS)
+
+
+def test_two_start_blocks_are_one_row_each_and_pair_within_their_start(tmp_path: Path) -> None:
+    """A study with two shared starts: seeds 0, 2 from one, 1, 3 from the other, every pose net started
+    from its block's start. The rows stay rgb and mlf (the start is a replicate, not a treatment), and
+    mlf − rgb pairs all four seeds, whether a job names its start by an absolute path (trained here) or a
+    relative one (a record restored from the repository)."""
+    from fusionvo.report.compare import comparisons
+
+    data_root = tmp_path / "data"
+    for k, seq in enumerate(SEQS):
+        save_poses(data_root / "poses" / f"{seq}.txt", circle_trajectory(30, radius=50.0 + 10 * k))
+    sweep, num = tmp_path / "sweep", 0
+    for seed in range(4):
+        name = f"depth_start/{'ab' if seed % 2 == 0 else 'cd'}/depth_start_{'a' * 12 if seed % 2 == 0 else 'c' * 12}.ckpt"
+        for fusion, t_rel in (("rgb", 20.0 + seed), ("mlf", 18.0 + seed)):
+            # seeds 2, 3: the rgb job restored from the repository, the mlf job trained here
+            start = f"data/{name}" if seed >= 2 and fusion == "rgb" else f"/machine/checkout/data/{name}"
+            test = {seq: {"t_rel": t_rel, "r_rel": 1.0, "ate_rmse": 5.0, "rpe_trans": 0.1, "rpe_rot": 0.2}
+                    for seq in (*SEQS, "average")}
+            job = make_job(sweep, num, fusion, seed, data_root, test=test,
+                           extra_overrides=[f"model.depth_init={start}", f"model.pose_init={start}"])
+            metrics = json.loads((job / "metrics.json").read_text())
+            (job / "metrics.json").write_text(json.dumps({**metrics, "depth_init": start}))
+            num += 1
+    table = build_table(collect_runs(sweep))
+    assert [row.label for row in table.rows if row.kind == "variant"] == ["rgb", "mlf"]
+    found = {c.label: c for c in comparisons(table)}
+    difference = found["mlf − rgb"].differences["t_rel"]
+    assert difference.seeds == (0, 1, 2, 3) and difference.interval.mean == pytest.approx(-2.0)

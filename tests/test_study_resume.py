@@ -289,6 +289,25 @@ def test_job_records_are_copied_whole_and_come_back_elsewhere(tmp_path: Path) ->
     assert sorted(p.name for p in elsewhere.iterdir()) == ["seed0-0", "seed0-1"]
 
 
+def test_a_job_record_names_its_paths_relative_to_the_checkout(tmp_path: Path) -> None:
+    """What is committed with the repository names no folder of the machine that trained it."""
+    from fusionvo.study.records import archive_jobs
+
+    root = tmp_path / "checkout"
+    job = _job(root / "logs" / "study" / "s" / "seed0-0")
+    start = root / "data" / "depth_start" / "cd4e" / "depth_start_160fc7a9fcd0.ckpt"
+    (job / "metrics.json").write_text(json.dumps({"status": "ok", "seed": 0, "depth_init": str(start),
+                                                  "checkpoint": str(job / "checkpoints" / "best.ckpt")}))
+    (job / "config.yaml").write_text(f"paths:\n  root_dir: {root}\n  output_dir: {job}\n")
+    jobs = root / "experiments" / "results" / "s" / "jobs"
+    assert archive_jobs(job.parent, jobs, root) == ["seed0-0"]
+    record = json.loads((jobs / "seed0-0" / "metrics.json").read_text())
+    assert record["depth_init"] == "data/depth_start/cd4e/depth_start_160fc7a9fcd0.ckpt"
+    assert record["checkpoint"] == "logs/study/s/seed0-0/checkpoints/best.ckpt"
+    assert (jobs / "seed0-0" / "config.yaml").read_text() == "paths:\n  root_dir: .\n  output_dir: logs/study/s/seed0-0\n"
+    assert archive_jobs(job.parent, jobs, root) == []  # the portable copy is the same record, not copied again
+
+
 def test_report_only_publishes_the_report_and_what_the_jobs_hold(tmp_path: Path) -> None:
     from fusionvo.study.runner import publish, run
     from fusionvo.study.spec import Options, load_study

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 from fusionvo.report.records import AVERAGE, JobRun
 from fusionvo.report.stats import (
@@ -65,8 +66,14 @@ def _by_seed(row: Row, metric: str, seeds: set[int]) -> dict[int, float]:
 def _pairable_seeds(variant: Row, reference: Row) -> set[int]:
     """Seeds both rows ran from the same depth start: the start is pooled with the seeds (a replicate
     key), so a seed whose two runs started elsewhere is no pair."""
-    start = {run.seed: run.depth_init for run in reference.runs if run.seed is not None}
-    return {run.seed for run in variant.runs if run.seed in start and start[run.seed] == run.depth_init}
+    start = {run.seed: _start_key(run.depth_init) for run in reference.runs if run.seed is not None}
+    return {run.seed for run in variant.runs if run.seed in start and start[run.seed] == _start_key(run.depth_init)}
+
+
+def _start_key(path: str | None) -> str | None:
+    """A start by its file name (``depth_start_<weights digest>.ckpt``): the same start whether its path is
+    absolute (a job trained here) or relative to the checkout (a record restored from the repository)."""
+    return Path(path).name if path else None
 
 
 def compare_rows(variant: Row, reference: Row) -> Comparison:

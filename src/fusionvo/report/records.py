@@ -75,6 +75,11 @@ def _first_line(text: str | None) -> str:
     return "no error message recorded"
 
 
+#: How a pose start that is the job's own depth start reads (a study's shared start, one per seed block):
+#: the blocks of one row then form one row, as ``model.depth_init`` is a replicate key.
+SAME_AS_DEPTH_START = "the depth start"
+
+
 def _read_overrides(path: Path) -> dict[str, str]:
     """``.hydra/overrides.yaml`` (a list of ``key=value`` strings) as a dict; {} when absent."""
     if not path.is_file():
@@ -171,6 +176,8 @@ def read_job(job_dir: Path) -> JobRun:
     if config is not None and not isinstance(config, DictConfig):
         raise ValueError(f"{config_path}: expected a YAML mapping, got {type(config).__name__}")
     overrides = _read_overrides(job_dir / ".hydra" / "overrides.yaml")
+    if overrides.get("model.pose_init") and overrides.get("model.pose_init") == overrides.get("model.depth_init"):
+        overrides["model.pose_init"] = SAME_AS_DEPTH_START  # a seed block's start, as depth_init is
     hydra_path = job_dir / ".hydra" / "hydra.yaml"
     launch_dir = _select(OmegaConf.load(hydra_path), "hydra.runtime.cwd") if hydra_path.is_file() else None
     metrics_path = job_dir / "metrics.json"

@@ -73,11 +73,22 @@ def replace_folder(target: Path, fill: Any) -> Path:
     return target
 
 
-def _copy_record(job: Path, into: Path) -> None:
+def portable_text(path: Path, root: Path | None) -> bytes:
+    """The bytes of a record file with the paths below ``root`` made relative to it (None: as they are),
+    so a record committed with the repository names no folder of the machine that made it."""
+    data = path.read_bytes()
+    if root is None:
+        return data
+    prefix = str(Path(root).resolve()).encode()
+    return data.replace(prefix + b"/", b"").replace(prefix, b".")
+
+
+def _copy_record(job: Path, into: Path, root: Path | None = None) -> None:
     for name in JOB_RECORD_FILES:
         if (job / name).is_file():
             (into / name).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(job / name, into / name)
+            (into / name).write_bytes(portable_text(job / name, root))
+            shutil.copystat(job / name, into / name)
     for name in JOB_RECORD_DIRS:
         if (job / name).is_dir():
             shutil.copytree(job / name, into / name)
@@ -87,17 +98,19 @@ def _copy_record(job: Path, into: Path) -> None:
             shutil.copy2(path, into / path.relative_to(job))
 
 
-def _same_record(job: Path, target: Path) -> bool:
+def _same_record(job: Path, target: Path, root: Path | None = None) -> bool:
     """Whether ``target`` holds ``job``'s metrics.json and heldout.json as they are now."""
     for name in ("metrics.json", "heldout.json"):
         here, there = job / name, target / name
-        if here.is_file() != there.is_file() or (here.is_file() and here.read_bytes() != there.read_bytes()):
+        if here.is_file() != there.is_file() or \
+                (here.is_file() and portable_text(here, root) != there.read_bytes()):
             return False
     return True
 
 
-def archive_jobs(sweep_dir: Path, jobs_dir: Path) -> list[str]:
-    """Copy the record of every finished job of ``sweep_dir`` not yet (or differently) in ``jobs_dir``.
+def archive_jobs(sweep_dir: Path, jobs_dir: Path, root: Path | None = None) -> list[str]:
+    """Copy the record of every finished job of ``sweep_dir`` not yet (or differently) in ``jobs_dir``;
+    with ``root`` (the checkout), the paths below it written relative to it.
 
     Returns:
         The names of the jobs copied now.
@@ -105,9 +118,9 @@ def archive_jobs(sweep_dir: Path, jobs_dir: Path) -> list[str]:
     copied = []
     for job in finished_jobs(sweep_dir):
         target = jobs_dir / job.name
-        if _same_record(job, target):
+        if _same_record(job, target, root):
             continue
-        replace_folder(target, lambda tmp, job=job: _copy_record(job, tmp))
+        replace_folder(target, lambda tmp, job=job: _copy_record(job, tmp, root))
         copied.append(job.name)
     return copied
 

@@ -108,7 +108,7 @@ def run_archiving(command: Sequence[str], sweep_dir: Path, jobs_dir: Path, cwd: 
             returncode = proc.wait(timeout=ARCHIVE_EVERY_SECONDS)
         except subprocess.TimeoutExpired:
             returncode = None
-        for job in archive_jobs(sweep_dir, jobs_dir):
+        for job in archive_jobs(sweep_dir, jobs_dir, cwd):
             print(f"[study] job record kept: {jobs_dir / job}", flush=True)
         if returncode is not None:
             return returncode
@@ -200,7 +200,7 @@ def run(study: Study, options: Options, command: Sequence[str] = (), config: str
         if sweep_dir is None:
             _fail(f"{'archive_only' if options.archive_only else 'report_only'}: no study under {sweeps}; give sweep_dir")
     if options.archive_only:
-        copied = archive_jobs(sweep_dir, jobs_dir)
+        copied = archive_jobs(sweep_dir, jobs_dir, root)
         print(f"[study] {len(copied)} job record(s) copied from {sweep_dir} to {jobs_dir}")
         return 0
     if options.resume and sweep_dir is None:
@@ -260,7 +260,7 @@ def run(study: Study, options: Options, command: Sequence[str] = (), config: str
             if study.test_heldout:
                 test_heldout(sweep_dir, f"seed{seed}-", study.test_heldout, root, env, python,
                              study.test_heldout_overrides)
-                archive_jobs(sweep_dir, jobs_dir)
+                archive_jobs(sweep_dir, jobs_dir, root)
         depth_start = [record for _, record in starts.values()] if study.start_use else None
         if depth_start is not None and len(depth_start) == 1:
             depth_start = depth_start[0]
@@ -269,7 +269,7 @@ def run(study: Study, options: Options, command: Sequence[str] = (), config: str
 
     from fusionvo.report import make_report
 
-    archive_jobs(sweep_dir, jobs_dir)
+    archive_jobs(sweep_dir, jobs_dir, root)
     make_report(sweep_dir)
     provenance = {
         "name": study.name,
