@@ -24,12 +24,9 @@ ConditionBlock = dict[str, dict[str, dict[str, float]]]
 
 @dataclass
 class JobRun:
-    """One job of a multirun, as read from its folder.
-
-    ``test``/``baseline`` map a sequence id (e.g. ``"09"``, and ``"average"``) to
-    ``{"ate_rmse", "t_rel", "r_rel", ...}``; both are empty for failed or missing jobs.
-    ``conditions``/``baseline_conditions`` hold the RPE per camera condition (``test_conditions``).
-    """
+    """One job of a multirun, as read from its folder. ``test``/``baseline`` map a sequence id (``"09"``,
+    ``"average"``) to ``{"ate_rmse", "t_rel", ...}`` (empty for failed or missing jobs);
+    ``conditions``/``baseline_conditions`` hold the RPE per camera condition (``test_conditions``)."""
 
     job_dir: Path
     job: str
@@ -69,19 +66,16 @@ def _machine(hardware: object) -> str | None:
 
 def _first_line(text: str | None) -> str:
     """First non-empty line of an error message (tracebacks are long; a table cell is not)."""
-    for line in (text or "").splitlines():
-        if line.strip():
-            return line.strip()
-    return "no error message recorded"
+    return next((line.strip() for line in (text or "").splitlines() if line.strip()), "no error message recorded")
 
 
-#: How a pose start that is the job's own depth start reads (a study's shared start, one per seed block):
-#: the blocks of one row then form one row, as ``model.depth_init`` is a replicate key.
+#: A pose start that is the job's own depth start (a study's seed-block start) reads as this: a replicate.
 SAME_AS_DEPTH_START = "the depth start"
 
 
 def _read_overrides(path: Path) -> dict[str, str]:
-    """``.hydra/overrides.yaml`` (a list of ``key=value`` strings) as a dict; {} when absent."""
+    """``.hydra/overrides.yaml`` (a list of ``key=value`` strings) as a dict; {} when absent. A
+    ``model.pose_init`` equal to ``model.depth_init`` reads :data:`SAME_AS_DEPTH_START`."""
     if not path.is_file():
         return {}
     raw = OmegaConf.load(path)
@@ -93,6 +87,8 @@ def _read_overrides(path: Path) -> dict[str, str]:
         if not sep:
             raise ValueError(f"{path}: override {item!r} is not of the form key=value")
         overrides[key.lstrip("+~")] = value
+    if overrides.get("model.pose_init") and overrides["model.pose_init"] == overrides.get("model.depth_init"):
+        overrides["model.pose_init"] = SAME_AS_DEPTH_START
     return overrides
 
 
@@ -108,7 +104,7 @@ def _select(config: DictConfig | None, key: str) -> Any:
 
 def _fusion_of(metrics: dict[str, Any], config: DictConfig | None, overrides: dict[str, str]) -> str:
     """The job's study row: metrics.json's variant (conf/variant/) or fusion, then the config, then the overrides."""
-    for key in ("variant", "fusion"):
+    for key in FUSION_OVERRIDE_KEYS:
         if isinstance(metrics.get(key), str):
             return metrics[key]
     value = _select(config, "fusion.name")
@@ -176,8 +172,6 @@ def read_job(job_dir: Path) -> JobRun:
     if config is not None and not isinstance(config, DictConfig):
         raise ValueError(f"{config_path}: expected a YAML mapping, got {type(config).__name__}")
     overrides = _read_overrides(job_dir / ".hydra" / "overrides.yaml")
-    if overrides.get("model.pose_init") and overrides.get("model.pose_init") == overrides.get("model.depth_init"):
-        overrides["model.pose_init"] = SAME_AS_DEPTH_START  # a seed block's start, as depth_init is
     hydra_path = job_dir / ".hydra" / "hydra.yaml"
     launch_dir = _select(OmegaConf.load(hydra_path), "hydra.runtime.cwd") if hydra_path.is_file() else None
     metrics_path = job_dir / "metrics.json"
@@ -250,7 +244,6 @@ def collect_runs(directory: str | Path) -> list[JobRun]:
     if not job_dirs and _is_job_dir(root):
         job_dirs = [root]  # a single (non-multirun) run folder
     if not job_dirs:
-        raise ValueError(
-            f"{root} holds no job folders: expected Hydra multirun jobs DIR/<n>/ with .hydra/ or metrics.json"
-        )
+        raise ValueError(f"{root} holds no job folders: expected Hydra multirun jobs DIR/<n>/ with .hydra/ or "
+                         "metrics.json")
     return [read_job(p) for p in job_dirs]
