@@ -1,7 +1,7 @@
 # fusionvo — every target builds what it needs from nothing.
 #   make install    .venv with fusionvo[dev,export], editable, at the versions in constraints.txt
 #   make train      the main job (experiment=synthetic_quick); ARGS= adds Hydra overrides
-#   make test       the whole suite (what CI runs); ARGS= adds pytest options
+#   make test       the whole suite (what CI runs), one pytest-xdist worker per core; ARGS= adds pytest options
 #   make test-fast  the unit tests (-m "not slow": no training, subprocesses or multi-net checks), under 3 min
 #   make lint       ruff on src, tests and benchmarks
 #   make bench      the speed and memory benchmarks in benchmarks/
@@ -32,8 +32,9 @@ install: $(STAMP)
 train: $(STAMP)
 	$(BIN)/python -m fusionvo.train experiment=synthetic_quick $(ARGS)
 
+# --dist loadgroup keeps the tests of a shared costly fixture on one worker (tests/conftest.py); ARGS="-n 0" runs serially.
 test: $(STAMP)
-	$(BIN)/python -m pytest $(ARGS)
+	$(BIN)/python -m pytest -n auto --dist loadgroup $(ARGS)
 
 # The slow marks are set in tests/conftest.py (pytest_collection_modifyitems).
 test-fast: $(STAMP)

@@ -30,6 +30,12 @@ os.environ.setdefault("HYDRA_FULL_ERROR", "0")
 
 TINY_SIZE = (64, 192)
 
+# ``make test`` runs the suite on pytest-xdist workers (one per core): each worker, and every run it
+# starts, keeps to its share of the cores instead of all of them.
+if os.environ.get("PYTEST_XDIST_WORKER_COUNT"):
+    os.environ.setdefault(
+        "OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // int(os.environ["PYTEST_XDIST_WORKER_COUNT"]))))
+
 
 # The fast lane (``make test-fast``: ``-m "not slow"``) leaves out every test marked slow here: whole
 # modules that train or spawn training runs, tests on the training fixtures, tests that start a subprocess,
@@ -103,6 +109,23 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in items:
         if _is_slow(item, pose_nets):
             item.add_marker(pytest.mark.slow)
+        group = _shared_fixture_group(item)
+        if group:
+            item.add_marker(pytest.mark.xdist_group(group))
+
+
+def _shared_fixture_group(item: pytest.Item) -> str | None:
+    """Which costly fixtures ``item`` shares with other tests: ``tiny_multirun``, else its module's own
+    module-scoped ones (named by the module). Under pytest-xdist (``--dist loadgroup``) the tests of one
+    group run on one worker, which builds each fixture once."""
+    info = getattr(item, "_fixtureinfo", None)
+    names = info.name2fixturedefs if info is not None else {}
+    if "tiny_multirun" in names:
+        return "tiny_multirun"
+    module = getattr(getattr(item, "module", None), "__name__", None)
+    if any(defs[-1].scope == "module" and defs[-1].func.__module__ == module for defs in names.values()):
+        return item.path.stem
+    return None
 
 
 def load_experiment_script(name: str):
