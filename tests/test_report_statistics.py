@@ -73,7 +73,9 @@ def _write_job(root: Path, num: int, variant: str, seed: int) -> None:
                "baseline_straight": {"09": average, "average": average},
                "test_conditions": {"09": conditions, "average": conditions},
                "baseline_straight_conditions": {"09": straight, "average": straight},
-               "provenance": {"commit": "abcdef0123456789", "dirty": seed == 2},
+               "provenance": {"commit": "abcdef0123456789", "dirty": seed == 2,
+                              "hardware": {"cpu": "AMD EPYC", "cpu_isa": ["AVX2"], "cpu_count": 2, "precision": "32-true"}},
+               "train_seconds": 600.0 + 60 * seed, "data_seconds": 30.0,
                # seed 2 from a start retrained elsewhere (another weights digest)
                "depth_init": f"/m/data/depth_start/fp01/depth_start_{'bbb' if seed == 2 else 'aaa'}.ckpt"}
     (job / "metrics.json").write_text(json.dumps(metrics))
@@ -149,6 +151,9 @@ def test_report_prints_intervals_differences_conditions_and_commits(three_seed_s
     assert f"| early − rgb | 3 | {-6.0:.2f} [-6.00, -6.00] | {-3.0:.2f} [-3.00, -3.00] |" in markdown
     assert "not distinguishable" in markdown and "t(0.975, n−1)" in markdown
     assert "Commits: abcdef0123 (10 jobs); abcdef0123 (dirty) (5 jobs)." in markdown  # seed 2 dirty
+    assert "Machines: AMD EPYC [AVX2], 32-true (15 jobs)." in markdown
+    # 5 rows x (630 + 690 + 750 s) = 10,350 s on 2 cores each
+    assert "Cost: 15 jobs trained for 2.88 h, 5.75 CPU-hours (the held-out tests and the starts not counted)." in markdown
     assert ("Depth starts (model.depth_init): .../depth_start/fp01/depth_start_aaa.ckpt (seeds 0, 1); "
             ".../depth_start/fp01/depth_start_bbb.ckpt (seed 2).\n") in markdown
     assert "| mlf | 3 | 0.110 ± 0.010 | 0.410 ± 0.010 | 0.310 ± 0.010 |" in markdown

@@ -14,7 +14,7 @@ from fusionvo.report.compare import (
     comparisons,
     condition_table,
 )
-from fusionvo.report.sources import commits_line, depth_start_line, machines_line
+from fusionvo.report.sources import commits_line, cost_line, depth_start_line, machines_line
 from fusionvo.report.table import AVERAGE, RUN, Cell, ReportTable, Row
 
 METHODS = (
@@ -201,6 +201,7 @@ def write_report(
         depth_start_line(table),
         commits_line(table),
         machines_line(table),
+        cost_line(table),
         to_markdown(table, decimals),
     ]
     if table.notes:
