@@ -311,3 +311,19 @@ def test_report_states_the_primary_the_power_the_collapses_and_the_coverage(thre
     assert "## What the intervals cover" in markdown and "do not cover" in markdown
     assert markdown.index("## Paired differences") < markdown.index("## Primary comparison") \
         < markdown.index("## RPE by camera condition")
+
+
+def test_the_cost_line_counts_only_the_jobs_that_record_their_time(three_seed_study: Path) -> None:
+    from fusionvo.report.sources import cost_line
+
+    job = three_seed_study / "0"  # rgb seed 0: 630 s
+    metrics = json.loads((job / "metrics.json").read_text())
+    del metrics["train_seconds"], metrics["data_seconds"]
+    (job / "metrics.json").write_text(json.dumps(metrics))
+    table = build_table(collect_runs(three_seed_study))
+    # 10,350 s less the 630 s of job 0, on 2 cores each
+    assert cost_line(table) == ("Cost: 14 jobs trained for 2.70 h, 5.40 CPU-hours "
+                                "(the held-out tests and the starts not counted).\n")
+    for run in (run for row in table.rows for run in row.runs):
+        run.cost = None
+    assert cost_line(table) == "Cost: not recorded (no job records its train_seconds).\n"

@@ -45,6 +45,7 @@ class JobRun:
     dirty: bool | None = None  # whether that checkout had uncommitted changes
     code_digest: str | None = None  # the training code's digest (metrics.json provenance)
     machine: str | None = None  # "CPU [ISA], precision" it trained on
+    cost: tuple[float, int] | None = None  # (train_seconds + data_seconds, the machine's CPU cores)
     conditions: ConditionBlock = field(default_factory=dict)
     baseline_conditions: ConditionBlock = field(default_factory=dict)
 
@@ -62,6 +63,13 @@ def _machine(hardware: object) -> str | None:
     gpu = f" + {hardware['gpu']}" if hardware.get("gpu") else ""
     precision = f", {hardware['precision']}" if hardware.get("precision") else ""
     return f"{hardware['cpu']}{isa_text}{gpu}{precision}"
+
+
+def _cost(metrics: dict[str, Any], hardware: object) -> tuple[float, int] | None:
+    """(training + data-loading seconds, CPU cores) of a metrics.json; None where it records neither time."""
+    seconds = [v for v in (metrics.get("train_seconds"), metrics.get("data_seconds")) if isinstance(v, int | float)]
+    cores = hardware.get("cpu_count") if isinstance(hardware, dict) else None
+    return (float(sum(seconds)), cores if isinstance(cores, int) else 1) if seconds else None
 
 
 def _first_line(text: str | None) -> str:
@@ -212,6 +220,7 @@ def read_job(job_dir: Path) -> JobRun:
         dirty=provenance.get("dirty") if isinstance(provenance.get("dirty"), bool) else None,
         code_digest=provenance.get("code_digest") if isinstance(provenance.get("code_digest"), str) else None,
         machine=_machine(provenance.get("hardware")),
+        cost=_cost(metrics, provenance.get("hardware")),
         conditions=condition_block(metrics.get("test_conditions")) if status == "ok" else {},
         baseline_conditions=condition_block(metrics.get("baseline_straight_conditions")),
         run_values=run_values,

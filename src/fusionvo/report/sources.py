@@ -3,7 +3,6 @@ what the training cost."""
 
 from __future__ import annotations
 
-import json
 from collections import Counter
 from pathlib import Path
 
@@ -54,22 +53,6 @@ def depth_start_line(table: ReportTable) -> str:
     return f"Depth starts (model.depth_init): {'; '.join(named)}.\n"
 
 
-def _job_cost(job_dir: Path) -> tuple[float, int] | None:
-    """(training + data-loading seconds, CPU cores) of a job's metrics.json; None where it records neither."""
-    try:
-        metrics = json.loads((job_dir / "metrics.json").read_text())
-    except (OSError, ValueError):
-        return None
-    if not isinstance(metrics, dict):
-        return None
-    seconds = [metrics.get(key) for key in ("train_seconds", "data_seconds")]
-    if not any(isinstance(s, int | float) for s in seconds):
-        return None
-    hardware = (metrics.get("provenance") or {}).get("hardware") or {}
-    cores = hardware.get("cpu_count") if isinstance(hardware.get("cpu_count"), int) else 1
-    return sum(s for s in seconds if isinstance(s, int | float)), cores
-
-
 def cost_line(table: ReportTable) -> str:
     """What the jobs' training cost: their summed training and data-loading time (``train_seconds`` +
     ``data_seconds``), and that time times the CPU cores of each job's machine (CPU-hours).
@@ -77,8 +60,7 @@ def cost_line(table: ReportTable) -> str:
     Example: ``"Cost: 15 jobs trained for 2.50 h, 5.00 CPU-hours (the held-out tests and the starts not
     counted)."``
     """
-    costs = [c for row in table.rows if row.kind != "baseline" for run in row.runs
-             if (c := _job_cost(run.job_dir)) is not None]
+    costs = [run.cost for row in table.rows if row.kind != "baseline" for run in row.runs if run.cost is not None]
     if not costs:
         return "Cost: not recorded (no job records its train_seconds).\n"
     hours = sum(seconds for seconds, _ in costs) / 3600
