@@ -37,8 +37,9 @@ def job_command(design: str, row: str, seed: int, start: Path, run_dir: Path, st
     job = jobs(study, start)[0]
     extra = [f"trainer.max_steps={steps}"] if steps else []
     overrides = [o for o in job.overrides if not o.startswith("skip_")]
-    return [sys.executable, "-m", "fusionvo.train", *overrides, *extra, f"hydra.run.dir={run_dir}",
-            "callbacks.progress_bar=null"]
+    # experiment=fusion_study is a multirun: the job is a sweep of one, in run_dir
+    return [sys.executable, "-m", "fusionvo.train", "-m", f"hydra.sweep.dir={run_dir.parent}",
+            f"hydra.sweep.subdir={run_dir.name}", *overrides, *extra, "callbacks.progress_bar=null"]
 
 
 def run_job(command: list[str], run_dir: Path) -> dict:

@@ -196,6 +196,7 @@ def compose_train(overrides: Sequence[str], run_dir: Path | None = None):
     from hydra.core.hydra_config import HydraConfig
     from omegaconf import open_dict
 
+    import fusionvo.utils.cli  # noqa: F401  (registers ${launch_dir:}, as importing any entry point does)
     import fusionvo.utils.dashboards  # noqa: F401  (registers ${study_group:}, as importing fusionvo.train does)
 
     extra = [f"paths.output_dir={run_dir}"] if run_dir is not None else []
@@ -223,11 +224,11 @@ def tiny_multirun(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) 
     """A finished multirun folder: jobs 0..3 = (rgb, ok), (rgb, NaN → failed), (mlf, ok), (mlf, failed).
 
     The failing jobs have their loss forced to NaN at step 0 with ``max_nonfinite_steps=1``, so
-    they stop with the guard's error after one step. Layout: ``<dir>/<job_num>/{metrics.json,
+    they stop with the guard's error after one step. ``<dir>`` is Hydra's default sweep dir below the
+    launch directory (``logs/train/multiruns/<time>/``). Layout: ``<dir>/<job_num>/{metrics.json,
     config.yaml, .hydra/, trajectories/, plots/, checkpoints/best.ckpt, csv/}`` (no last.ckpt).
     """
     base = tmp_path_factory.mktemp("multirun")
-    sweep_dir = base / "sweep"
     args = [
         "-m",
         *tiny_train_overrides(tiny_dataset),
@@ -235,11 +236,14 @@ def tiny_multirun(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) 
         "debug_nan_steps=[],[0]",
         "callbacks.nonfinite_guard.max_nonfinite_steps=1",
         "callbacks.last_checkpoint=null",
-        f"hydra.sweep.dir={sweep_dir}",
-    ]
-    result = run_train_cli(args, cwd=base, timeout=600)
+    ]  # no hydra.sweep.dir: the default layout below the launch directory (conf/hydra/default.yaml)
+    env = {key: value for key, value in os.environ.items() if key != "FUSIONVO_ROOT"}
+    result = subprocess.run([sys.executable, "-m", "fusionvo.train", *args], cwd=base, capture_output=True,
+                            text=True, timeout=600, env={**env, "PYTHONUNBUFFERED": "1"})
     # every job runs; the two failed ones make the sweep exit 1 with one summary line naming them
     summary = [line for line in result.stderr.splitlines() if line.startswith("error: 2 of 4 jobs failed")]
-    if result.returncode != 1 or len(summary) != 1:
-        raise AssertionError(f"multirun ended {result.returncode}:\n{result.stdout[-3000:]}\n{result.stderr[-3000:]}")
-    return sweep_dir
+    sweeps = sorted((base / "logs" / "train" / "multiruns").glob("*"))
+    if result.returncode != 1 or len(summary) != 1 or len(sweeps) != 1:
+        raise AssertionError(f"multirun ended {result.returncode} with sweeps {sweeps}:\n{result.stdout[-3000:]}\n"
+                             f"{result.stderr[-3000:]}")
+    return sweeps[0]

@@ -11,8 +11,8 @@ defaults:
 experiment_name: fusion_study
 
 fusion:
-  # from the shared start, λ3 1e-4 with the γ at 50x exchanges part of layers 3-4
-  # (experiments/results/exchange_cpu.md)
+  # λ3 1e-4 with the γ at 50x: from a frozen shared start it exchanges 97 % of the exchangeable channels
+  # (experiments/results/fusion_study/jobs/seed0-5/metrics.json, "exchange")
   lambda_reg: 1.0e-4
 
 # 700 steps at lr 1e-4 from the shared start (conf/study/default.yaml hands it over)

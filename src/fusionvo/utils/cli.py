@@ -55,6 +55,30 @@ def _conf_dir() -> Path:
 
 #: The entry points' Hydra config path.
 CONF_DIR = _conf_dir()
+
+
+def launch_dir() -> str:
+    """``${launch_dir:}``: the directory the command started in (Hydra's ``hydra.runtime.cwd``).
+
+    Hydra's sweepers resolve ``hydra.sweep.dir`` before they set the config that ``${hydra:runtime.cwd}``
+    reads; until then the process is still in the directory it started in, so that one is returned.
+    """
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import OmegaConf
+
+    cwd = OmegaConf.select(HydraConfig.get(), "runtime.cwd") if HydraConfig.initialized() else None
+    return str(cwd or os.getcwd())
+
+
+def register_resolvers() -> None:
+    """Register ``${launch_dir:}`` (``conf/paths/default.yaml``'s root); idempotent."""
+    from omegaconf import OmegaConf
+
+    if not OmegaConf.has_resolver("launch_dir"):
+        OmegaConf.register_new_resolver("launch_dir", launch_dir)
+
+
+register_resolvers()
 USER_ERROR_EXIT = 2
 FAILED_EXIT = 1
 #: Exceptions that mean bad input (besides OmegaConf's and Hydra's own errors, :func:`is_bad_input`).
