@@ -125,13 +125,8 @@ def _fusion_of(metrics: dict[str, Any], config: DictConfig | None, overrides: di
 
 
 def _seed_of(metrics: dict[str, Any], config: DictConfig | None, overrides: dict[str, str]) -> int | None:
-    for value in (metrics.get("seed"), _select(config, "seed"), overrides.get("seed")):
-        if value is not None:
-            try:
-                return int(value)
-            except (TypeError, ValueError):
-                continue
-    return None
+    values = (metrics.get("seed"), _select(config, "seed"), overrides.get("seed"))
+    return next((int(v) for v in values if isinstance(v, int) or (isinstance(v, str) and v.lstrip("-").isdigit())), None)
 
 
 def metric_block(raw: Any, path: Path, name: str) -> dict[str, dict[str, float]]:
@@ -173,9 +168,7 @@ def read_job(job_dir: Path) -> JobRun:
     """Read one job folder; a missing metrics.json gives a ``status="missing"`` job, never an error."""
     job_dir = Path(job_dir)
     # fusionvo.train also writes the resolved config next to metrics.json; Hydra's copy keeps ${...}.
-    config_path = next(
-        (p for p in (job_dir / "config.yaml", job_dir / ".hydra" / "config.yaml") if p.is_file()), None
-    )
+    config_path = next((p for p in (job_dir / "config.yaml", job_dir / ".hydra" / "config.yaml") if p.is_file()), None)
     config = OmegaConf.load(config_path) if config_path is not None else None
     if config is not None and not isinstance(config, DictConfig):
         raise ValueError(f"{config_path}: expected a YAML mapping, got {type(config).__name__}")
@@ -208,12 +201,11 @@ def read_job(job_dir: Path) -> JobRun:
             status, error = "failed", "metrics.json has status 'ok' but no per-sequence 'test' results"
     run_values: dict[str, float] = {}
     if status == "ok":
-        depth = metrics.get("test_depth")
-        if isinstance(depth, dict) and isinstance(depth.get("abs_rel"), int | float):
-            run_values["abs_rel"] = float(depth["abs_rel"])
-        exchange = metrics.get("exchange")
-        if isinstance(exchange, dict) and isinstance(exchange.get("mean_exchangeable"), int | float):
-            run_values["exchanged"] = 100.0 * float(exchange["mean_exchangeable"])
+        for name, block, key, scale in (("abs_rel", "test_depth", "abs_rel", 1.0),
+                                        ("exchanged", "exchange", "mean_exchangeable", 100.0)):
+            value = metrics[block].get(key) if isinstance(metrics.get(block), dict) else None
+            if isinstance(value, int | float):
+                run_values[name] = scale * float(value)
     provenance = metrics.get("provenance") if isinstance(metrics.get("provenance"), dict) else {}
     return JobRun(
         commit=provenance.get("commit") if isinstance(provenance.get("commit"), str) else None,
