@@ -30,16 +30,14 @@ REPO = Path(__file__).resolve().parents[1]
 def job_command(design: str, row: str, seed: int, start: Path, run_dir: Path, steps: int | None) -> list[str]:
     """``python -m fusionvo.train`` of the study's job ``row``/``seed`` in ``design``, into ``run_dir``."""
     sys.path.insert(0, str(REPO / "src"))
+    from fusionvo.study.spec import job_command as study_job_command
     from fusionvo.study.spec import jobs, load_study
 
     study, _, _ = load_study([f"study.design={design}", f"study.rows=[{row}]", f"study.seeds=[{seed}]",
                               "study.start.seeds=[0]"])
     job = jobs(study, start)[0]
     extra = [f"trainer.max_steps={steps}"] if steps else []
-    overrides = [o for o in job.overrides if not o.startswith("skip_")]
-    # experiment=fusion_study is a multirun: the job is a sweep of one, in run_dir
-    return [sys.executable, "-m", "fusionvo.train", "-m", f"hydra.sweep.dir={run_dir.parent}",
-            f"hydra.sweep.subdir={run_dir.name}", *overrides, *extra, "callbacks.progress_bar=null"]
+    return study_job_command(job, run_dir, sys.executable, [*extra, "callbacks.progress_bar=null"])
 
 
 def run_job(command: list[str], run_dir: Path) -> dict:

@@ -289,6 +289,19 @@ def test_job_records_are_copied_whole_and_come_back_elsewhere(tmp_path: Path) ->
     assert sorted(p.name for p in elsewhere.iterdir()) == ["seed0-0", "seed0-1"]
 
 
+def test_resume_goes_on_with_the_newest_study_sweep_not_a_reproduction(tmp_path: Path) -> None:
+    from fusionvo.study.records import latest_sweep
+
+    sweeps = tmp_path / "fusion_study"
+    assert latest_sweep(sweeps) is None
+    for name in ("2026-12-23_22-39-14", "2026-12-24_01-02-03", "reproduce", ".tmp"):
+        (sweeps / name).mkdir(parents=True)
+    (sweeps / "2027-01-01_00-00-00.txt").write_text("a file, no sweep")
+    assert latest_sweep(sweeps) == sweeps / "2026-12-24_01-02-03"
+    shutil.rmtree(sweeps / "2026-12-23_22-39-14"), shutil.rmtree(sweeps / "2026-12-24_01-02-03")
+    assert latest_sweep(sweeps) is None
+
+
 def test_a_job_record_names_its_paths_relative_to_the_checkout(tmp_path: Path) -> None:
     """What is committed with the repository names no folder of the machine that trained it."""
     from fusionvo.study.records import archive_jobs

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import tempfile
 from pathlib import Path
@@ -40,9 +41,13 @@ def finished_jobs(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith(".") and is_finished(p))
 
 
+#: A study's own sweep folders are named by their start time; ``reproduce/`` and others are not studies.
+_SWEEP_NAME = re.compile(r"\d{4}-\d{2}-\d{2}_\d{2}-\d{2}-\d{2}")
+
+
 def latest_sweep(sweeps: Path) -> Path | None:
-    """The newest ``<sweeps>/<date_time>`` folder (None when there is none)."""
-    folders = sorted(p for p in sweeps.iterdir() if p.is_dir() and not p.name.startswith(".")) \
+    """The newest ``<sweeps>/<YYYY-mm-dd_HH-MM-SS>`` folder (None when there is none)."""
+    folders = sorted(p for p in sweeps.iterdir() if p.is_dir() and _SWEEP_NAME.fullmatch(p.name)) \
         if sweeps.is_dir() else []
     return folders[-1] if folders else None
 

@@ -17,12 +17,13 @@ import shutil
 import subprocess
 import sys
 from collections.abc import Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from fusionvo.heldout import HELDOUT_FILE
 from fusionvo.metrics import ODOMETRY_KEYS
-from fusionvo.study.spec import Study, job_overrides, jobs
+from fusionvo.study.spec import Study, job_command, job_overrides, jobs
 from fusionvo.utils.atomic import atomic_write_text
 
 #: The report's digits for every cell (report/render.py's default).
@@ -92,9 +93,8 @@ def reproduce(study: Study, job_name: str, root: Path, results_dir: Path, code: 
     out = root / "logs" / "study" / study.name / "reproduce" / job_name
     if out.exists():
         shutil.rmtree(out)
-    overrides = [o for o in job_overrides(study, job.seed, depth_init) if not o.startswith("skip_")]
-    command = [python, "-m", "fusionvo.train", "-m", f"hydra.sweep.dir={out.parent}", f"hydra.sweep.subdir={job_name}",
-               f"variant={job.row}", *overrides]  # the study's own multirun, of this one job
+    command = job_command(replace(job, overrides=(f"variant={job.row}", *job_overrides(study, job.seed, depth_init))),
+                          out, python)
     print(f"[reproduce] {job_name}: {' '.join(command)}", flush=True)
     done = subprocess.run(command, cwd=root, env=code.env())
     if done.returncode != 0 or not (out / "metrics.json").is_file():

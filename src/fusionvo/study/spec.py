@@ -278,6 +278,14 @@ def multirun_command(study: Study, seed: int, sweep_dir: Path, start: Starts,
             *job_overrides(study, seed, start, retry_failed)]
 
 
+def job_command(job: Job, run_dir: Path, python: str = "python", extra: Sequence[str] = ()) -> list[str]:
+    """The ``fusionvo.train`` run of ``job`` alone, into ``run_dir``: the study's multirun of this one job
+    (the same config hash as in the study), trained whatever a folder of that name holds."""
+    overrides = [o for o in job.overrides if not o.startswith("skip_")]
+    return [python, "-m", "fusionvo.train", "-m", f"hydra.sweep.dir={run_dir.parent}",
+            f"hydra.sweep.subdir={run_dir.name}", *overrides, *extra]
+
+
 def compose_job(job: Job, conf_dir: str | Path | None = None, root_dir: str | Path | None = None) -> DictConfig:
     """The train config of ``job`` from ``conf_dir`` (default this package's), without training:
     ``paths.root_dir`` is ``root_dir`` (default the current directory), ``paths.output_dir`` its job folder."""
