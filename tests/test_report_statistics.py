@@ -153,7 +153,8 @@ def test_report_prints_intervals_differences_conditions_and_commits(three_seed_s
     assert "Commits: abcdef0123 (10 jobs); abcdef0123 (dirty) (5 jobs)." in markdown  # seed 2 dirty
     assert "Machines: AMD EPYC [AVX2], 32-true (15 jobs)." in markdown
     # 5 rows x (630 + 690 + 750 s) = 10,350 s on 2 cores each
-    assert "Cost: 15 jobs trained for 2.88 h, 5.75 CPU-hours (the held-out tests and the starts not counted)." in markdown
+    assert ("Cost: 15 jobs trained for 2.88 h, 5.75 CPU-hours (not counted: the held-out tests, 2 depth starts "
+            "with no depth_start.json here).") in markdown
     assert ("Depth starts (model.depth_init): .../depth_start/fp01/depth_start_aaa.ckpt (seeds 0, 1); "
             ".../depth_start/fp01/depth_start_bbb.ckpt (seed 2).\n") in markdown
     assert "| mlf | 3 | 0.110 ± 0.010 | 0.410 ± 0.010 | 0.310 ± 0.010 |" in markdown
@@ -322,8 +323,34 @@ def test_the_cost_line_counts_only_the_jobs_that_record_their_time(three_seed_st
     (job / "metrics.json").write_text(json.dumps(metrics))
     table = build_table(collect_runs(three_seed_study))
     # 10,350 s less the 630 s of job 0, on 2 cores each
-    assert cost_line(table) == ("Cost: 14 jobs trained for 2.70 h, 5.40 CPU-hours "
-                                "(the held-out tests and the starts not counted).\n")
+    assert cost_line(table) == ("Cost: 14 jobs trained for 2.70 h, 5.40 CPU-hours (not counted: the held-out "
+                                "tests, 2 depth starts with no depth_start.json here).\n")
     for run in (run for row in table.rows for run in row.runs):
         run.cost = None
     assert cost_line(table) == "Cost: not recorded (no job records its train_seconds).\n"
+
+
+def test_the_cost_line_adds_the_starts_and_scales_a_resumed_run_to_all_its_steps(three_seed_study: Path,
+                                                                                 tmp_path: Path) -> None:
+    from fusionvo.report.sources import START_RECORD, cost_line
+    from fusionvo.study.start import RECORD_NAME
+
+    assert START_RECORD == RECORD_NAME
+    cache = tmp_path / "cache" / "fp01"  # start aaa's cache; start bbb (seed 2) has none here
+    cache.mkdir(parents=True)
+    # 1,800 s for steps 1,000-3,000 of 3,000: 2,700 s in all
+    (cache / START_RECORD).write_text(json.dumps({"train_seconds": 1800.0, "resumed_from_step": 1000,
+                                                  "config": {"trainer": {"max_steps": 3000}}}))
+    for job in three_seed_study.iterdir():
+        metrics = json.loads((job / "metrics.json").read_text())
+        if metrics["seed"] != 2:
+            metrics["depth_init"] = str(cache / "depth_start_aaa.ckpt")
+        if job.name == "0":  # rgb seed 0: 600 s for steps 350-700, + 30 s of data: 1,230 s
+            metrics.update(resumed_from_step=350, train_steps=700)
+        (job / "metrics.json").write_text(json.dumps(metrics))
+    table = build_table(collect_runs(three_seed_study))
+    # jobs 10,350 + 600 s; the start 2,700 s; 2 cores each
+    assert cost_line(table) == ("Cost: 15 jobs trained for 3.04 h, 6.08 CPU-hours; 1 depth start for 0.75 h, "
+                                "1.50 CPU-hours; in all 3.79 h, 7.58 CPU-hours (not counted: the held-out tests, "
+                                "1 depth start with no depth_start.json here). 2 runs resumed part-way count their "
+                                "time before the resume at the rate after it.\n")

@@ -11,7 +11,7 @@ import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
@@ -45,7 +45,7 @@ class JobRun:
     dirty: bool | None = None  # whether that checkout had uncommitted changes
     code_digest: str | None = None  # the training code's digest (metrics.json provenance)
     machine: str | None = None  # "CPU [ISA], precision" it trained on
-    cost: tuple[float, int] | None = None  # (train_seconds + data_seconds, the machine's CPU cores)
+    cost: JobCost | None = None  # train_seconds + data_seconds on the machine's CPU cores
     conditions: ConditionBlock = field(default_factory=dict)
     baseline_conditions: ConditionBlock = field(default_factory=dict)
 
@@ -65,11 +65,26 @@ def _machine(hardware: object) -> str | None:
     return f"{hardware['cpu']}{isa_text}{gpu}{precision}"
 
 
-def _cost(metrics: dict[str, Any], hardware: object) -> tuple[float, int] | None:
-    """(training + data-loading seconds, CPU cores) of a metrics.json; None where it records neither time."""
-    seconds = [v for v in (metrics.get("train_seconds"), metrics.get("data_seconds")) if isinstance(v, int | float)]
-    cores = hardware.get("cpu_count") if isinstance(hardware, dict) else None
-    return (float(sum(seconds)), cores if isinstance(cores, int) else 1) if seconds else None
+class JobCost(NamedTuple):
+    """A job's training + data-loading seconds on ``cores`` CPU cores; ``estimated``: it was resumed part-way,
+    and its time before the resume is estimated at the rate after it."""
+
+    seconds: float
+    cores: int
+    estimated: bool = False
+
+
+def run_cost(record: dict[str, Any], cores: object, steps: object) -> JobCost | None:
+    """The :class:`JobCost` of a metrics.json or depth_start.json of ``steps`` optimiser steps; None where
+    it records neither time. A resumed run's ``train_seconds`` count the steps from ``resumed_from_step``."""
+    train, data = (record.get(k) if isinstance(record.get(k), int | float) else None
+                   for k in ("train_seconds", "data_seconds"))
+    if train is None and data is None:
+        return None
+    resumed = record.get("resumed_from_step")
+    estimated = isinstance(resumed, int) and isinstance(steps, int) and 0 < resumed < steps and train is not None
+    scale = steps / (steps - resumed) if estimated else 1.0
+    return JobCost(float((train or 0.0) * scale + (data or 0.0)), cores if isinstance(cores, int) else 1, estimated)
 
 
 def _first_line(text: str | None) -> str:
@@ -207,12 +222,13 @@ def read_job(job_dir: Path) -> JobRun:
             if isinstance(value, int | float):
                 run_values[name] = scale * float(value)
     provenance = metrics.get("provenance") if isinstance(metrics.get("provenance"), dict) else {}
+    hardware = provenance["hardware"] if isinstance(provenance.get("hardware"), dict) else {}
     return JobRun(
         commit=provenance.get("commit") if isinstance(provenance.get("commit"), str) else None,
         dirty=provenance.get("dirty") if isinstance(provenance.get("dirty"), bool) else None,
         code_digest=provenance.get("code_digest") if isinstance(provenance.get("code_digest"), str) else None,
         machine=_machine(provenance.get("hardware")),
-        cost=_cost(metrics, provenance.get("hardware")),
+        cost=run_cost(metrics, hardware.get("cpu_count"), metrics.get("train_steps")),
         conditions=condition_block(metrics.get("test_conditions")) if status == "ok" else {},
         baseline_conditions=condition_block(metrics.get("baseline_straight_conditions")),
         run_values=run_values,

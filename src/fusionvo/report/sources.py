@@ -3,10 +3,15 @@ what the training cost."""
 
 from __future__ import annotations
 
+import json
 from collections import Counter
 from pathlib import Path
 
+from fusionvo.report.records import JobCost, run_cost
 from fusionvo.report.table import ReportTable
+
+#: The record a study's start cache keeps beside each start checkpoint (fusionvo.study.start.RECORD_NAME).
+START_RECORD = "depth_start.json"
 
 
 def _counted(items: Counter) -> str:
@@ -53,17 +58,54 @@ def depth_start_line(table: ReportTable) -> str:
     return f"Depth starts (model.depth_init): {'; '.join(named)}.\n"
 
 
-def cost_line(table: ReportTable) -> str:
-    """What the jobs' training cost: their summed training and data-loading time (``train_seconds`` +
-    ``data_seconds``), and that time times the CPU cores of each job's machine (CPU-hours).
+def start_costs(table: ReportTable) -> dict[str, JobCost | None]:
+    """The training cost of each depth start the variants name (``model.depth_init``), from the
+    ``depth_start.json`` beside its checkpoint (a study's start cache); None where that record is not here."""
+    costs: dict[str, JobCost | None] = {}
+    for run in (run for row in table.rows if row.kind == "variant" for run in row.runs if run.depth_init):
+        if run.depth_init in costs:
+            continue
+        path = Path(run.depth_init)
+        path = path if path.is_absolute() or run.launch_dir is None else run.launch_dir / path
+        try:
+            record = json.loads((path.parent / START_RECORD).read_text())
+            steps = record["config"]["trainer"]["max_steps"]
+        except (OSError, json.JSONDecodeError, KeyError, TypeError):
+            costs[run.depth_init] = None
+            continue
+        cores = run.cost.cores if run.cost is not None else 1  # a start trains on its study's machine
+        costs[run.depth_init] = run_cost(record, cores, steps)
+    return costs
 
-    Example: ``"Cost: 15 jobs trained for 2.50 h, 5.00 CPU-hours (the held-out tests and the starts not
-    counted)."``
+
+def cost_line(table: ReportTable) -> str:
+    """What the study's training cost: the jobs' summed training and data-loading time (``train_seconds``
+    + ``data_seconds``), that time times the CPU cores of each job's machine (CPU-hours), and the same for
+    the depth starts whose ``depth_start.json`` is found. A run resumed part-way counts its time before the
+    resume at the rate after it (an estimate, said so).
+
+    Example: ``"Cost: 15 jobs trained for 2.50 h, 5.00 CPU-hours; 1 depth start for 1.75 h, 3.50 CPU-hours;
+    in all 4.25 h, 8.50 CPU-hours (not counted: the held-out tests)."``
     """
     costs = [run.cost for row in table.rows if row.kind != "baseline" for run in row.runs if run.cost is not None]
     if not costs:
         return "Cost: not recorded (no job records its train_seconds).\n"
-    hours = sum(seconds for seconds, _ in costs) / 3600
-    cpu_hours = sum(seconds * cores for seconds, cores in costs) / 3600
-    return (f"Cost: {len(costs)} job{'s' * (len(costs) > 1)} trained for {hours:.2f} h, {cpu_hours:.2f} CPU-hours "
-            "(the held-out tests and the starts not counted).\n")
+    starts = start_costs(table)
+    found = [cost for cost in starts.values() if cost is not None]
+    estimated = sum(cost.estimated for cost in (*costs, *found))
+
+    def hours(items: list[JobCost]) -> str:
+        return (f"{sum(c.seconds for c in items) / 3600:.2f} h, "
+                f"{sum(c.seconds * c.cores for c in items) / 3600:.2f} CPU-hours")
+
+    text = f"Cost: {len(costs)} job{'s' * (len(costs) > 1)} trained for {hours(costs)}"
+    if found:
+        text += f"; {len(found)} depth start{'s' * (len(found) > 1)} for {hours(found)}; in all {hours(costs + found)}"
+    missing = len(starts) - len(found)
+    uncounted = ["the held-out tests", *([f"{missing} depth start{'s' * (missing > 1)} with no depth_start.json "
+                                          "here"] if missing else [])]
+    text += f" (not counted: {', '.join(uncounted)})."
+    if estimated:
+        text += (f" {estimated} run{'s' * (estimated > 1)} resumed part-way count their time before the resume "
+                 "at the rate after it.")
+    return text + "\n"
