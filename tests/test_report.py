@@ -334,6 +334,9 @@ def test_held_out_drives_are_a_table_of_their_own_where_the_primary_comparison_i
     # only the jobs with a heldout.json, on the held-out drive's sequence
     assert "| rgb | 2 |" in held_part and "| mlf | 2 |" in held_part and "| late |" not in held_part.split("##")[0]
     # the primary comparison is made on the held-out drives: mlf − rgb = −2 on each seed (SD 0)
+    assert "## Primary comparison and multiplicity (Δ t_rel (%), held-out average)" in held_part
+    assert "## Power (Δ t_rel (%), held-out average, target" in held_part
+    assert "## Collapsed runs (t_rel, held-out average)" in held_part
     primary = held_part.split("## Primary comparison")[1].splitlines()
     row = next(line for line in primary if line.startswith("| mlf − rgb"))
     assert "-2.00" in row and "primary" in row

@@ -305,7 +305,7 @@ def test_report_states_the_primary_the_power_the_collapses_and_the_coverage(thre
     assert f"| mlf gt-depth − mlf | other | 3 | -0.67 [-1.38, 0.05] | 0.057 | {3 * _p_df2(4.0):.3f} | no |" in markdown
     assert "| early − rgb | other | 3 | -3.00 [-3.00, -3.00] | < 0.001 | < 0.001 | yes |" in markdown
     assert "Holm's step-down adjusted p over their m = 5 p-values" in markdown
-    assert "## Power (Δ t_rel (%), target 95 % half-width 1.5)" in markdown
+    assert "## Power (Δ t_rel (%), test average, target 95 % half-width 1.5)" in markdown
     assert "| mlf − rgb | 3 | -2.00 | 1.00 | 2.12 | 5 | 11 |" in markdown
     assert "| early | 4 | 1 | 25 % | 9.00 [4.03, 13.97] | 10.00 [7.00, ∞] |" in markdown
     assert "| late | 1 | 1 | 100 % | — | ∞ (n=1) |" in markdown

@@ -161,7 +161,7 @@ def _median_text(median: Median, decimals: int) -> str:
 
 
 def _multiplicity_part(resolved: Sequence[Resolution], primary: tuple[str, str, str], title: str,
-                       decimals: int) -> list[str]:
+                       decimals: int, protocol: str) -> list[str]:
     rows = [[r.comparison.label, "primary" if r.primary else "other", str(r.difference.interval.n),
              format_interval(r.difference.interval, decimals), _p_text(r.p),
              "—" if r.primary else _p_text(r.p_holm), "yes" if r.resolved else "no"] for r in resolved]
@@ -170,47 +170,49 @@ def _multiplicity_part(resolved: Sequence[Resolution], primary: tuple[str, str, 
                 if any(r.primary for r in resolved) else f"primary comparison {named}: not in this study")
     m = sum(r.p_holm is not None for r in resolved)
     header = ["comparison", "role", "pairs", f"{title} [95 %]", "p", "p (Holm)", f"resolved at {ALPHA:g}"]
-    return [f"## Primary comparison and multiplicity ({title}, test average)\n", _markdown_table(header, rows),
+    return [f"## Primary comparison and multiplicity ({title}, {protocol})\n", _markdown_table(header, rows),
             f"Two-sided paired t-tests; {declared}; the other comparisons by Holm's step-down adjusted p over "
             f"their m = {m} p-values (family-wise error {ALPHA:g}); resolved: the p that applies < {ALPHA:g}.\n"]
 
 
 def _power_part(found: Sequence[Comparison], metric: str, title: str, half_width: float,
-                decimals: int) -> list[str]:
+                decimals: int, protocol: str) -> list[str]:
     rows = [[r.label, str(r.pairs), _number(r.mean, decimals), _number(r.sd, decimals),
              _number(r.sd_upper, decimals), _seeds(r.seeds_at_sd, r.sd is not None),
              _seeds(r.seeds_at_upper, r.sd_upper is not None)] for r in power_rows(found, metric, half_width)]
     header = ["comparison", "pairs", "mean Δ", "SD", f"SD upper {100 * BOUND_LEVEL:g} %",
               "seeds needed at SD", "seeds needed at the bound"]
-    return [f"## Power ({title}, target 95 % half-width {half_width:g})\n", _markdown_table(header, rows),
+    return [f"## Power ({title}, {protocol}, target 95 % half-width {half_width:g})\n", _markdown_table(header, rows),
             f"SD: of the paired differences (ddof=1); its one-sided {100 * BOUND_LEVEL:g} % upper bound "
             f"s·√((n−1)/χ²({1 - BOUND_LEVEL:.2f}, n−1)); seeds needed: the smallest n ≥ 2 with "
             f"t({(1 + LEVEL) / 2:g}, n−1)·σ/√n ≤ {half_width:g}, σ = SD or its bound.\n"]
 
 
-def _collapse_part(collapses: Sequence[Collapses], metric: str, decimals: int) -> list[str]:
+def _collapse_part(collapses: Sequence[Collapses], metric: str, decimals: int, protocol: str) -> list[str]:
     rows = [[c.label, str(c.jobs), str(c.collapsed), f"{100 * c.rate:.0f} %",
              format_interval(c.mean, decimals), _median_text(c.median, decimals)] for c in collapses]
     header = ["variant", "jobs", "collapsed", "failure rate", "mean [95 % t]", "median [95 % bootstrap]"]
-    return [f"## Collapsed runs ({metric}, test average)\n", _markdown_table(header, rows),
-            f"Collapsed (declared in advance): the job failed, or its test {metric} is not finite or ≥ the "
+    return [f"## Collapsed runs ({metric}, {protocol})\n", _markdown_table(header, rows),
+            f"Collapsed (declared in advance): the job failed, or its {metric} is not finite or ≥ the "
             f"straight-motion baseline's on the same sequences; such runs stay in their rows. Median over every "
             f"job (a collapsed one without a finite value as ∞), percentile bootstrap over seeds "
             f"({BOOTSTRAP_RESAMPLES:,} resamples, RNG seed {BOOTSTRAP_SEED}).\n"]
 
 
 def study_sections(table: ReportTable, found: Sequence[Comparison], decimals: int = 2,
-                   primary: tuple[str, str, str] = PRIMARY, half_width: float = HALF_WIDTH) -> list[str]:
+                   primary: tuple[str, str, str] = PRIMARY, half_width: float = HALF_WIDTH,
+                   protocol: str = "test average") -> list[str]:
     """The Markdown parts after the paired differences: the primary comparison and the Holm-adjusted others,
-    the power table, the collapsed runs with the medians, and what the intervals cover."""
+    the power table, the collapsed runs with the medians, and what the intervals cover; ``protocol`` names
+    the table they are computed on (the headings say it)."""
     metric = primary[2]
     title = dict(DIFFERENCE_METRICS).get(metric, f"Δ {metric}")
     parts: list[str] = []
     resolved = resolve_comparisons(found, primary)
     if resolved:
-        parts += _multiplicity_part(resolved, primary, title, decimals)
-        parts += _power_part([r.comparison for r in resolved], metric, title, half_width, decimals)
+        parts += _multiplicity_part(resolved, primary, title, decimals, protocol)
+        parts += _power_part([r.comparison for r in resolved], metric, title, half_width, decimals, protocol)
     collapses = collapse_table(table, metric)
     if collapses:
-        parts += _collapse_part(collapses, metric, decimals)
+        parts += _collapse_part(collapses, metric, decimals, protocol)
     return [*parts, "## What the intervals cover\n", COVERAGE]

@@ -220,7 +220,8 @@ def write_report(
                   "validated or tuned on (heldout.json); the tables above are the test sequences of the training "
                   "data.\n", to_markdown(heldout, decimals), intervals_markdown(heldout, decimals)]
         parts += ["### Paired differences (held-out)\n", differences_markdown(held, decimals)] if held else []
-    parts += study_sections(primary_table, primary_found, decimals)
+    parts += study_sections(primary_table, primary_found, decimals,
+                            protocol="held-out average" if heldout is not None else "test average")
     conditions = conditions_markdown(table, max(decimals, 3))
     if conditions is not None:
         parts += ["## RPE by camera condition (test sequences)\n",
