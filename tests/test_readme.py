@@ -121,9 +121,13 @@ def test_the_readme_study_commands_plan_their_jobs(capsys: pytest.CaptureFixture
 
     commands = [c for c in python_commands() if c.startswith("python -m fusionvo.study")]
     assert commands
+    earlier = tmp_path / "logs" / "study" / "fusion_study" / "2026-01-01_00-00-00"  # what resume=true goes on with
+    earlier.mkdir(parents=True)
     for command in commands:
         _, args = _split(command)
         if "dry_run=true" not in args:
             args = [*args, "dry_run=true"]
         main([*args, f"root_dir={tmp_path}"])
-    assert "fusionvo.train" in capsys.readouterr().out
+        out = capsys.readouterr().out
+        assert "fusionvo.train" in out
+        assert (f"[study] resuming {earlier}" in out) == ("resume=true" in args), command
