@@ -97,6 +97,14 @@ def test_a_video_gives_the_trajectory_of_the_kitti_layout_reader(tiny_dataset: P
     assert (out / "00_topdown.png").stat().st_size > 0 and (tmp_path / "kitti" / f"{SEQ}_topdown.png").is_file()
     assert own["metrics"] == {} and kitti["metrics"]  # no ground truth given for the video
 
+    # an oracle-depth checkpoint needs the true depth, which a video does not have
+    from fusionvo.checkpoint import load_model_checkpoint, save_model_checkpoint
+
+    depth_net, pose_net, meta = load_model_checkpoint(checkpoint)
+    oracle = save_model_checkpoint(tmp_path / "oracle.ckpt", depth_net, pose_net, {**meta, "depth_source": "ground_truth"})
+    with pytest.raises(ValueError, match="a video or image folder has no true depth to feed it"):
+        run_odometry(oracle, None, [0], out_dir=tmp_path / "o", progress=False, folder=folder)
+
 
 # ------------------------------------------------------------------------------------ bad input
 

@@ -173,22 +173,26 @@ def test_clear_errors(checkpoint: Path, dataset: Path, tmp_path: Path) -> None:
         run_odometry(checkpoint, dataset, seqs=[9], precision="fp16", progress=False)
     depth_net, pose_net, meta = load_model_checkpoint(checkpoint)
     oracle = save_model_checkpoint(tmp_path / "oracle.ckpt", depth_net, pose_net, {**meta, "depth_source": "ground_truth"})
-    with pytest.raises(ValueError, match="trained on depth_source=ground_truth"):
+    with pytest.raises(ValueError, match=r"sequences/09: no depth/ folder, and the checkpoint's pose net was "
+                                         r"trained on depth_source=ground_truth"):
         run_odometry(oracle, dataset, seqs=[9], out_dir=tmp_path / "o2", progress=False)
     done = subprocess.run([sys.executable, "-m", "fusionvo.odometry", f"ckpt={tmp_path / 'nope.ckpt'}",
                            f"data.root={dataset}"], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert done.returncode == 2 and done.stderr.strip() == f"error: ckpt={tmp_path / 'nope.ckpt'}: checkpoint file not found"
 
 
-def test_odometry_on_a_runs_checkpoint_gives_its_test_stage_trajectory(tiny_dataset: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("variant", ["mlf", "mlf_gt_depth"])
+def test_odometry_on_a_runs_checkpoint_gives_its_test_stage_trajectory(variant: str, tiny_dataset: Path,
+                                                                       tmp_path: Path) -> None:
     """The test stage (FusionVOSystem) and fusionvo.odometry run one pipeline, fusionvo.inference: on the
     run's best.ckpt odometry writes the trajectory the test stage wrote, number for number. Both in the
     same precision (fp32: a bf16-mixed test stage autocasts fp32 weights, odometry's bf16 rounds the
-    weights themselves) and with the same pairs per pose-net call (data.eval_batch_size=4)."""
+    weights themselves) and with the same pairs per pose-net call (data.eval_batch_size=4). The oracle row
+    (depth_source=ground_truth) gets the sequence's true depth in both."""
     from fusionvo.train import train
 
     run_dir = tmp_path / "run"
-    overrides = [*tiny_train_overrides(tiny_dataset, max_steps=1), "fusion=mlf", "trainer.precision=32-true",
+    overrides = [*tiny_train_overrides(tiny_dataset, max_steps=1), f"variant={variant}", "trainer.precision=32-true",
                  "callbacks.last_checkpoint=null"]
     train(compose_train(overrides, run_dir=run_dir))
     test_stage, _ = load_kitti_poses(run_dir / "trajectories" / "04.txt")
@@ -198,3 +202,12 @@ def test_odometry_on_a_runs_checkpoint_gives_its_test_stage_trajectory(tiny_data
     assert test_stage.shape == (8, 4, 4) and np.abs(test_stage[-1, :3, 3]).max() > 0  # it moved
     np.testing.assert_array_equal(odometry, test_stage)
     np.testing.assert_allclose(summary["results"][0].poses, test_stage, rtol=0, atol=1e-6)
+    if variant == "mlf_gt_depth":  # the true depth is what the pose net got: its prediction gives other poses
+        depth_net, pose_net, meta = load_model_checkpoint(run_dir / "checkpoints" / "best.ckpt")
+        assert meta["depth_source"] == "ground_truth"
+        predicted = save_model_checkpoint(tmp_path / "predicted.ckpt", depth_net, pose_net,
+                                          {**meta, "depth_source": "predicted"})
+        run_odometry(predicted, tiny_dataset, seqs=["04"], out_dir=tmp_path / "fed", batch_size=4, precision="fp32",
+                     progress=False)
+        fed, _ = load_kitti_poses(tmp_path / "fed" / "04.txt")
+        assert np.abs(fed - test_stage).max() > 1e-4

@@ -31,7 +31,7 @@ import torch
 from torch import nn
 
 from fusionvo.geometry import DEPTH_RANGE
-from fusionvo.inference import infer_clip
+from fusionvo.inference import DepthOracle, infer_clip
 from fusionvo.trajectory import chain_relative_poses, save_kitti_poses, save_tum_poses, sequence_name
 
 log = logging.getLogger(__name__)
@@ -90,6 +90,7 @@ def infer_relative_poses(
     on_depth: DepthSink | None = None,
     on_pairs: Callable[[int], None] | None = None,
     threads: int = 2,
+    load_depth: FrameLoader | None = None,
 ) -> tuple[np.ndarray, float]:
     """Relative motions of every consecutive pair of a sequence.
 
@@ -102,10 +103,12 @@ def infer_relative_poses(
         load_frame: frame index -> ``(3, H, W)`` float32 RGB in [0, 1] at the nets' image size.
         num_frames: N (at least 2).
         batch_size: pairs per pose-net call.
-        depth_range: ``(min_depth, max_depth)`` for ``on_depth``.
+        depth_range: ``(min_depth, max_depth)`` for ``on_depth`` and the oracle.
         on_depth: called with ``(first index, depth (B, 1, H, W) metres)`` for each batch of frames.
         on_pairs: called with the number of pairs done in each batch (progress bars).
         threads: frame-decoding threads.
+        load_depth: frame index -> ``(1, H, W)`` float32 true depth (metres, 0 = invalid): the pose net gets
+            it at the depth net's scale instead of the prediction (a ``depth_source=ground_truth`` net).
 
     Returns:
         ``(N-1, 4, 4)`` float64 motions ``M_t`` and the seconds spent in the nets.
@@ -127,18 +130,23 @@ def infer_relative_poses(
 
     motions: list[torch.Tensor] = []
     model_seconds = 0.0
-    prev_rgb = prev_disp = None
+    prev_rgb = prev_disp = prev_truth = None
+    truth = None
     with ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
         pending = pool.map(load_frame, frames_of(starts[0]))
         for k, start in enumerate(starts):
             new_ids = frames_of(start)
             new_rgb = torch.stack(list(pending))
+            if load_depth is not None:
+                new_truth = torch.stack([load_depth(i) for i in new_ids])
+                truth = new_truth if prev_truth is None else torch.cat([prev_truth, new_truth])
             if k + 1 < len(starts):
                 pending = pool.map(load_frame, frames_of(starts[k + 1]))  # decode ahead
             tic = time.perf_counter()
             # The nets cast their input to their own dtype / memory format (set_precision).
             rgb = new_rgb if prev_rgb is None else torch.cat([prev_rgb, new_rgb])
-            clip = infer_clip(depth_net, pose_net, rgb, known_disp=prev_disp)  # depth of new_rgb only
+            oracle = None if truth is None else DepthOracle(truth, *depth_range)
+            clip = infer_clip(depth_net, pose_net, rgb, known_disp=prev_disp, oracle=oracle)  # depth of new_rgb only
             motions.append(clip.motions)
             model_seconds += time.perf_counter() - tic
             if on_depth is not None:
@@ -147,6 +155,7 @@ def infer_relative_poses(
             if on_pairs is not None:
                 on_pairs(len(rgb) - 1)
             prev_rgb, prev_disp = rgb[-1:], clip.disp[-1:]
+            prev_truth = None if truth is None else truth[-1:]
     return torch.cat(motions).numpy(), model_seconds
 
 
@@ -268,6 +277,12 @@ def run_sequence(
     sequence = load_sequence(check_root(Path(root)), name)
     size = tuple(int(s) for s in meta["image_size"])
     reader = FrameReader(sequence, size)
+    load_depth = None
+    if meta.get("depth_source", "predicted") == "ground_truth":  # the oracle bound: it takes the true depth
+        if not reader.has_depth:
+            raise ValueError(f"{sequence.folder}: no depth/ folder, and the checkpoint's pose net was trained on "
+                             f"depth_source=ground_truth: it takes the sequence's true depth")
+        load_depth = lambda index: torch.from_numpy(np.array(reader.depth(index), dtype=np.float32))[None]  # noqa: E731
     out = Path(out_dir)
     on_depth = depth_png_writer(out / "depth" / name) if save_depth else None
     task = None
@@ -284,6 +299,7 @@ def run_sequence(
         on_depth=on_depth,
         on_pairs=None if task is None else (lambda n: progress.advance(task, n)),
         threads=threads,
+        load_depth=load_depth,
     )
     poses = chain_relative_poses(relative)
     save_kitti_poses(out / f"{name}.txt", poses)
@@ -368,10 +384,10 @@ def run_odometry(
     depth_net, pose_net, meta = load_model_checkpoint(ckpt, allow_import=allow_import)
     if "image_size" not in meta:
         raise ValueError(f"{ckpt}: checkpoint meta has no 'image_size' [H, W]")
-    if meta.get("depth_source", "predicted") != "predicted":
+    if meta.get("depth_source", "predicted") != "predicted" and source is not None:
         raise ValueError(
-            f"{ckpt}: its pose net was trained on depth_source={meta['depth_source']} (the oracle bound); "
-            f"fusionvo.odometry feeds it the depth net's prediction, which it was not trained for"
+            f"{ckpt}: its pose net was trained on depth_source={meta['depth_source']} (the oracle bound), and a "
+            f"video or image folder has no true depth to feed it: run it on a KITTI-layout root with depth/ maps"
         )
     if source is not None:  # the video or images at the nets' input size: sequence 00 of the cache
         from fusionvo.data.folder import SEQUENCE, prepare_folder
