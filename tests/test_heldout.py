@@ -159,3 +159,30 @@ def test_the_study_tests_each_finished_job_on_the_heldout_drives_and_keeps_the_r
     # a held-out test added later reaches the record that was archived without it
     (sweep / "seed1-0" / HELDOUT_FILE).write_text((sweep / "seed0-0" / HELDOUT_FILE).read_text())
     assert archive_jobs(sweep, jobs) == ["seed1-0"] and (jobs / "seed1-0" / HELDOUT_FILE).is_file()
+
+
+def test_a_job_the_study_code_cannot_test_is_tested_in_this_checkouts_code(
+        heldout_root: Path, checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import os
+    import shutil
+    import sys
+
+    from fusionvo.study.runner import test_heldout
+
+    # a study code whose fusionvo.heldout refuses every checkpoint (as an older commit refuses the oracle rows)
+    old = tmp_path / "old_code" / "fusionvo"
+    old.mkdir(parents=True)
+    (old / "__init__.py").write_text("")
+    (old / "heldout.py").write_text("raise SystemExit(2)\n")
+    env = {**os.environ, "PYTHONPATH": str(old.parent)}
+    sweep = tmp_path / "sweep"
+    (sweep / "seed0-0" / "checkpoints").mkdir(parents=True)
+    (sweep / "seed0-0" / "metrics.json").write_text(json.dumps({"status": "ok"}))
+    shutil.copy2(checkpoint, sweep / "seed0-0" / "checkpoints" / "best.ckpt")
+    tiny = [f"data.root={heldout_root}", "data.synthetic.sequence_frames=[24,20]", "data.synthetic.supersample=1",
+            "data.synthetic.hard_fraction=0.25", "data.synthetic.workers=1", "batch_size=4"]
+    assert test_heldout(sweep, "seed0-", "heldout", tmp_path, env, sys.executable, tiny) == []
+    assert not (sweep / "seed0-0" / HELDOUT_FILE).exists()
+    assert test_heldout(sweep, "seed0-", "heldout", tmp_path, env, sys.executable, tiny, retry_here=True) == ["seed0-0"]
+    assert set(read_heldout_json(sweep / "seed0-0")["test"]) == {"100", "101", "average"}
+    assert "seed0-0: the study's code exited with 2; again in this checkout's code" in capsys.readouterr().out

@@ -103,8 +103,9 @@ def reproduce(study: Study, job_name: str, root: Path, results_dir: Path, code: 
     if study.test_heldout and heldout_published is not None:
         from fusionvo.study.runner import heldout_command
 
-        subprocess.run(heldout_command(out, study.test_heldout, python, study.test_heldout_overrides),
-                       cwd=root, env=code.env())
+        held = heldout_command(out, study.test_heldout, python, study.test_heldout_overrides)
+        if subprocess.run(held, cwd=root, env=code.env()).returncode != 0 and code.worktree:
+            subprocess.run(held, cwd=root)  # as the study's held-out step: this checkout's code (an oracle row)
     reproduced = json.loads((out / "metrics.json").read_text())
     rows = compare_cells(cells(published, heldout_published), cells(reproduced, _read(out / HELDOUT_FILE)))
     same_config = reproduced.get("config_hash") == published.get("config_hash")

@@ -121,12 +121,15 @@ def heldout_command(job: Path, data: str, python: str = "python", overrides: Seq
 
 
 def test_heldout(sweep_dir: Path, prefix: str, data: str, root: Path, env: dict[str, str] | None = None,
-                 python: str = sys.executable, overrides: Sequence[str] = ()) -> list[str]:
+                 python: str = sys.executable, overrides: Sequence[str] = (), retry_here: bool = False) -> list[str]:
     """The held-out test of every finished job of ``sweep_dir`` named ``prefix*`` that has no ``heldout.json``
-    yet: its ``checkpoints/best.ckpt`` on the drives of ``conf/data/<data>.yaml``, in the study's code.
+    yet: its ``checkpoints/best.ckpt`` on the drives of ``conf/data/<data>.yaml``, in the study's code
+    (``env``).
 
     A job without that checkpoint (a failed one, or a record restored without its checkpoints) is named
-    and left without; a failed evaluation is named and the study goes on.
+    and left without; a failed evaluation is named and the study goes on. ``retry_here``: a job the study's
+    code could not test is tried again in this checkout's code (study commits before the oracle's held-out
+    test refuse the oracle rows; the other rows' figures are the same in both, study_controlled_cpu.md).
 
     Returns:
         The names of the jobs tested now.
@@ -142,6 +145,10 @@ def test_heldout(sweep_dir: Path, prefix: str, data: str, root: Path, env: dict[
             continue
         print(f"[study] {job.name}: held-out test", flush=True)
         done = subprocess.run(heldout_command(job, data, python, overrides), cwd=root, env=env)
+        if done.returncode != 0 and retry_here and env is not None:
+            print(f"[study] {job.name}: the study's code exited with {done.returncode}; again in this checkout's "
+                  "code", flush=True)
+            done = subprocess.run(heldout_command(job, data, python, overrides), cwd=root)
         if done.returncode == 0 and (job / HELDOUT_FILE).is_file():
             tested.append(job.name)
         else:
@@ -259,13 +266,14 @@ def run(study: Study, options: Options, command: Sequence[str] = (), config: str
                 return returncode
             if study.test_heldout:
                 test_heldout(sweep_dir, f"seed{seed}-", study.test_heldout, root, env, python,
-                             study.test_heldout_overrides)
+                             study.test_heldout_overrides, retry_here=code.worktree)
                 archive_jobs(sweep_dir, jobs_dir, root)
         depth_start = [record for _, record in starts.values()] if study.start_use else None
         if depth_start is not None and len(depth_start) == 1:
             depth_start = depth_start[0]
     if study.test_heldout and options.report_only:
-        test_heldout(sweep_dir, "", study.test_heldout, root, env, python, study.test_heldout_overrides)
+        test_heldout(sweep_dir, "", study.test_heldout, root, env, python, study.test_heldout_overrides,
+                     retry_here=code.worktree)
 
     from fusionvo.report import make_report
 
