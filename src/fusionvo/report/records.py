@@ -11,9 +11,11 @@ import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
+
+from fusionvo.report.cost import JobCost, run_cost
 
 AVERAGE = "average"
 # Override keys that select the variant: they never become part of a row label.
@@ -63,28 +65,6 @@ def _machine(hardware: object) -> str | None:
     gpu = f" + {hardware['gpu']}" if hardware.get("gpu") else ""
     precision = f", {hardware['precision']}" if hardware.get("precision") else ""
     return f"{hardware['cpu']}{isa_text}{gpu}{precision}"
-
-
-class JobCost(NamedTuple):
-    """A job's training + data-loading seconds on ``cores`` CPU cores; ``estimated``: it was resumed part-way,
-    and its time before the resume is estimated at the rate after it."""
-
-    seconds: float
-    cores: int
-    estimated: bool = False
-
-
-def run_cost(record: dict[str, Any], cores: object, steps: object) -> JobCost | None:
-    """The :class:`JobCost` of a metrics.json or depth_start.json of ``steps`` optimiser steps; None where
-    it records neither time. A resumed run's ``train_seconds`` count the steps from ``resumed_from_step``."""
-    train, data = (record.get(k) if isinstance(record.get(k), int | float) else None
-                   for k in ("train_seconds", "data_seconds"))
-    if train is None and data is None:
-        return None
-    resumed = record.get("resumed_from_step")
-    estimated = isinstance(resumed, int) and isinstance(steps, int) and 0 < resumed < steps and train is not None
-    scale = steps / (steps - resumed) if estimated else 1.0
-    return JobCost(float((train or 0.0) * scale + (data or 0.0)), cores if isinstance(cores, int) else 1, estimated)
 
 
 def _first_line(text: str | None) -> str:

@@ -7,7 +7,7 @@ import json
 from collections import Counter
 from pathlib import Path
 
-from fusionvo.report.records import JobCost, run_cost
+from fusionvo.report.cost import JobCost, run_cost
 from fusionvo.report.table import ReportTable
 
 #: The record a study's start cache keeps beside each start checkpoint (fusionvo.study.start.RECORD_NAME).
