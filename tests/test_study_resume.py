@@ -85,6 +85,17 @@ def test_killed_study_run_again_keeps_the_finished_jobs(tiny_dataset: Path, tmp_
         main(["reproduce=seed3-0", *args])
     assert stop.value.code == 2 and "reproduce=seed3-0: no published job record" in capsys.readouterr().err
 
+    # a seed of study.seed_rows trains only its rows, each under the name it has in a whole seed
+    more = subprocess.run(_study("resume=true", *args[:2], "study.seeds=[0,1]", "study.seed_rows={1:[early]}",
+                                 *args[3:]), cwd=tmp_path, env=env, capture_output=True, text=True, timeout=400)
+    assert more.returncode == 0, more.stdout[-2000:] + more.stderr[-2000:]
+    assert (sweep / "seed0-0" / "metrics.json").read_bytes() == finished
+    assert sorted(p.name for p in sweep.glob("seed1-*")) == ["seed1-2"] and _status(sweep / "seed1-2") == "ok"
+    record = json.loads((sweep / "seed1-2" / "metrics.json").read_text())
+    assert (record["fusion"], record["seed"]) == ("early", 1)
+    study = json.loads((results / "study.json").read_text())
+    assert study["study"]["seed_rows"] == {"1": ["early"]} and study["finished_jobs"][-1] == "seed1-2"
+
 
 def test_the_reproduction_compares_every_cell_at_the_reports_digits() -> None:
     from fusionvo.study.reproduce import cells, compare_cells, start_digest
@@ -151,7 +162,7 @@ def test_a_job_is_kept_from_another_checkout_and_whatever_its_image_logging(tiny
 def test_the_default_study_trains_what_its_yaml_says(tmp_path: Path) -> None:
     """Rows, seeds, the frozen depth steps and the pose start rule of every job come from
     conf/study/default.yaml (the job configs composed, nothing trained)."""
-    from fusionvo.study import compose_job, jobs, load_study, multirun_command
+    from fusionvo.study import compose_job, jobs, load_study, multirun_command, seed_commands
 
     yaml = OmegaConf.load(CONF_DIR / "study" / "default.yaml")
     study, options, choice = load_study()
@@ -172,6 +183,16 @@ def test_the_default_study_trains_what_its_yaml_says(tmp_path: Path) -> None:
     command = multirun_command(study, 0, tmp_path / "sweep", start)
     assert f"variant={','.join(yaml.rows)}" in command and "hydra.sweep.subdir=seed0-${hydra.job.num}" in command
     assert {"skip_completed=true", "skip_failed=true", "resume_interrupted=true"} <= set(command)
+    # more seeds for some rows: seed 4 trains three, named as in a whole seed, one single-job multirun each
+    some, _, _ = load_study(["study.seeds=[0,4]", "study.seed_rows={4:[mlf,rgb,attention]}"])
+    assert [j.name for j in jobs(some, start) if j.seed == 4] == ["seed4-0", "seed4-5", "seed4-6"]
+    assert [j.row for j in jobs(some, start) if j.seed == 4] == ["rgb", "mlf", "attention"]
+    runs = seed_commands(some, 4, tmp_path / "sweep", start)
+    assert [[a for a in c if a.startswith(("variant=", "hydra.sweep.subdir="))] for c in runs] == [
+        ["hydra.sweep.subdir=seed4-0", "variant=rgb"], ["hydra.sweep.subdir=seed4-5", "variant=mlf"],
+        ["hydra.sweep.subdir=seed4-6", "variant=attention"]]
+    assert seed_commands(some, 0, tmp_path / "sweep", start) == [multirun_command(some, 0, tmp_path / "sweep", start)]
+    assert some.as_config()["seed_rows"] == {4: ["rgb", "mlf", "attention"]} and study.seed_rows == {}
     # the pose start rule and no shared start
     posed, _, _ = load_study(["study.design=joint", "study.pose_init=start"])
     assert compose_job(jobs(posed, start)[0], root_dir=tmp_path).model.pose_init == str(start)
@@ -198,7 +219,11 @@ def test_what_the_study_sets_itself_is_one_error_line(tmp_path: Path, capsys: py
                        (["study.rows=[mlf,nope]"], "'nope' is no conf/variant/ option"), (["--quick"], "study=quick"),
                        (["study.start.seeds=[0,0]"], "expected a list of distinct integers"),
                        (["study.start.checkpoint=a.ckpt"], "is one start: not with study.start.seeds=[0, 1]"),
-                       (["study.test.heldout=nope"], "study.test.heldout=nope: expected a conf/data option")):
+                       (["study.test.heldout=nope"], "study.test.heldout=nope: expected a conf/data option"),
+                       (["study.seed_rows={9:[mlf]}"], "study.seed_rows: 9: expected one of study.seeds=[0, 1, 2, 3]"),
+                       (["study.seed_rows={1:[mlf,nope]}"], "('nope' is none of them)"),
+                       (["study.seed_rows={1:[]}"], "study.seed_rows: 1: []: expected some of study.rows="),
+                       (["study.seed_rows=[1]"], "study.seed_rows=[1]: expected seed: [rows]")):
         with pytest.raises(SystemExit) as stop:
             main(["dry_run=true", f"root_dir={tmp_path}", *args])
         assert stop.value.code == 2 and says in capsys.readouterr().err, args

@@ -40,6 +40,9 @@ pose_init: null
 rows: [rgb, depth, early, late, middle, mlf, attention, mlf_exchange_none, mlf_gt_depth, early_gt_depth]
 # One multirun per seed (jobs seed<S>-<n>): a study stopped part-way holds whole seeds.
 seeds: [0, 1, 2, 3]
+# Seeds that train only some rows, seed: [rows], e.g. {4: [rgb, depth, early, mlf, attention]}: more
+# seeds for the rows a power analysis asks them of. null: every seed trains every row.
+seed_rows: null
 # More fusionvo.train overrides for every job and for the start (not the row or sweep ones);
 # `python -m fusionvo.study -- KEY=VALUE ...` appends to them.
 overrides: []

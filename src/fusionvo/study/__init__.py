@@ -16,7 +16,16 @@ that module fresh.
 
 from typing import Any
 
-from fusionvo.study.spec import Job, Options, Study, compose_job, jobs, load_study, multirun_command
+from fusionvo.study.spec import (
+    Job,
+    Options,
+    Study,
+    compose_job,
+    jobs,
+    load_study,
+    multirun_command,
+    seed_commands,
+)
 
 _START_NAMES = ("CHECKPOINT_NAME", "FINGERPRINT_SECTIONS", "PRETRAIN_EXPERIMENT", "RECORD_NAME", "cached_depth_start",
                 "compose_pretrain_config", "depth_start_fingerprint", "depth_weights_digest", "ensure_depth_start",
@@ -33,6 +42,6 @@ def __getattr__(name: str) -> Any:
 __all__ = [
     "CHECKPOINT_NAME", "FINGERPRINT_SECTIONS", "PRETRAIN_EXPERIMENT", "RECORD_NAME", "Job", "Options", "Study",
     "cached_depth_start", "compose_job", "compose_pretrain_config", "depth_start_fingerprint",
-    "depth_weights_digest", "ensure_depth_start", "jobs", "load_study", "multirun_command", "named_by_weights",
+    "depth_weights_digest", "ensure_depth_start", "jobs", "load_study", "multirun_command", "seed_commands", "named_by_weights",
     "run_pretrain", "start_identity",
 ]

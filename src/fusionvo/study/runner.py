@@ -34,7 +34,7 @@ from fusionvo.study.records import (
     latest_sweep,
     restore_jobs,
 )
-from fusionvo.study.spec import Options, Study, check_rows, depth_start_overrides, jobs, multirun_command
+from fusionvo.study.spec import Options, Study, check_rows, depth_start_overrides, jobs, seed_commands
 from fusionvo.study.start import ensure_depth_start
 from fusionvo.utils.atomic import atomic_path, atomic_write_text
 
@@ -230,7 +230,8 @@ def run(study: Study, options: Options, command: Sequence[str] = (), config: str
             start = {seed: f"<depth start of seed {seed}>" for seed in study.start_seeds}
         print(f"[study] {config}: code {code.root} at {code.commit or 'no commit'}; sweep {sweep_dir}")
         for seed in study.seeds:
-            print(" ".join(multirun_command(study, seed, sweep_dir, start, options.retry_failed, python)))
+            for train_command in seed_commands(study, seed, sweep_dir, start, options.retry_failed, python):
+                print(" ".join(train_command))
         print("  " + ", ".join(f"{job.name}: {job.row}" for job in jobs(study, start, options.retry_failed)))
         if study.test_heldout:
             print(f"  then each job's checkpoint on the held-out drives: "
@@ -255,15 +256,16 @@ def run(study: Study, options: Options, command: Sequence[str] = (), config: str
             if start_seed not in starts:  # each start is trained (or found) when its first seed is due
                 starts[start_seed] = resolve_start(study, root, code, start_seed)
             depth_init = starts[start_seed][0]
-            train_command = multirun_command(study, seed, sweep_dir, depth_init, options.retry_failed, python)
-            commands.append(train_command)
-            print(f"[study] training: {' '.join(train_command)}", flush=True)
-            returncode = run_archiving(train_command, sweep_dir, jobs_dir, root, env)
-            # a failed job is recorded in its metrics.json and the sweep goes on (exit 1 at its end);
-            # a non-zero exit without any job record means the sweep itself could not run.
-            if returncode != 0 and not any(sweep_dir.glob("*/metrics.json")):
-                print(f"[study] fusionvo.train exited with {returncode} and wrote no job: stopping", file=sys.stderr)
-                return returncode
+            for train_command in seed_commands(study, seed, sweep_dir, depth_init, options.retry_failed, python):
+                commands.append(train_command)
+                print(f"[study] training: {' '.join(train_command)}", flush=True)
+                returncode = run_archiving(train_command, sweep_dir, jobs_dir, root, env)
+                # a failed job is recorded in its metrics.json and the sweep goes on (exit 1 at its end);
+                # a non-zero exit without any job record means the sweep itself could not run.
+                if returncode != 0 and not any(sweep_dir.glob("*/metrics.json")):
+                    print(f"[study] fusionvo.train exited with {returncode} and wrote no job: stopping",
+                          file=sys.stderr)
+                    return returncode
             if study.test_heldout:
                 test_heldout(sweep_dir, f"seed{seed}-", study.test_heldout, root, env, python,
                              study.test_heldout_overrides, retry_here=code.worktree)

@@ -16,7 +16,7 @@ one start and the rows of a seed are paired within it.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -65,6 +65,8 @@ class Study:
     test_data: str | None
     test_heldout: str | None
     test_heldout_overrides: tuple[str, ...] = ()
+    #: Seeds that train only some rows (seed → rows, in ``rows`` order); every other seed trains every row.
+    seed_rows: Mapping[int, tuple[str, ...]] = field(default_factory=dict)
 
     @classmethod
     def from_config(cls, node: DictConfig, extra: Sequence[str] = ()) -> Study:
@@ -93,6 +95,7 @@ class Study:
             seeds=tuple(seeds or ()), overrides=tuple(str(o) for o in overrides),
             test_protocol=str(test.get("protocol")), test_data=test.get("data"), test_heldout=test.get("heldout"),
             test_heldout_overrides=tuple(str(o) for o in test.get("heldout_overrides") or ()),
+            seed_rows=_seed_rows(raw.get("seed_rows"), tuple(raw.get("rows") or ()), tuple(seeds or ())),
         )
         study.check()
         return study
@@ -140,6 +143,7 @@ class Study:
     def as_config(self) -> dict[str, Any]:
         """The study in the shape of its YAML (study.json records it)."""
         flat = asdict(self)
+        flat["seed_rows"] = {seed: list(rows) for seed, rows in self.seed_rows.items()}
         start = {"use": flat.pop("start_use"), "experiment": flat.pop("start_experiment"),
                  "checkpoint": flat.pop("start_checkpoint"), "seeds": list(flat.pop("start_seeds"))}
         test = {"protocol": flat.pop("test_protocol"), "data": flat.pop("test_data"),
@@ -154,9 +158,42 @@ class Study:
         """
         return self.start_seeds[seed % len(self.start_seeds)]
 
+    def rows_of(self, seed: int) -> list[tuple[int, str]]:
+        """The rows job seed ``seed`` trains, each with its number in ``rows`` (its job ``seed<S>-<n>``).
+
+        >>> Study.from_config(compose_study(["study.rows=[rgb,depth,mlf]", "study.seeds=[0,4]",
+        ...                                  "study.seed_rows={4:[mlf,rgb]}"])[0].study).rows_of(4)
+        [(0, 'rgb'), (2, 'mlf')]
+        """
+        rows = self.seed_rows.get(seed, self.rows)
+        return [(num, row) for num, row in enumerate(self.rows) if row in rows]
+
     def seeds_of_start(self, start_seed: int) -> list[int]:
         """The study's job seeds that train from the start of ``start_seed``."""
         return [seed for seed in self.seeds if self.start_seed(seed) == start_seed]
+
+
+def _seed_rows(given: Any, rows: tuple[str, ...], seeds: tuple[int, ...]) -> dict[int, tuple[str, ...]]:
+    """``study.seed_rows`` checked: each key a seed of ``seeds``, each value some of ``rows`` (kept in their order).
+
+    Raises:
+        ValueError: one line naming the key or row and what is expected.
+    """
+    if given is None:
+        return {}
+    if not isinstance(given, dict):
+        raise ValueError(f"study.seed_rows={given!r}: expected seed: [rows], e.g. {{4: [rgb, mlf]}}, or null")
+    checked = {}
+    for seed, some in given.items():
+        if not isinstance(seed, int) or isinstance(seed, bool) or seed not in seeds:
+            raise ValueError(f"study.seed_rows: {seed!r}: expected one of study.seeds={list(seeds)}")
+        some = [some] if isinstance(some, str) else some
+        unknown = [row for row in some or () if row not in rows]
+        if not some or unknown:
+            raise ValueError(f"study.seed_rows: {seed}: {some!r}: expected some of study.rows={list(rows)}"
+                             + (f" ({unknown[0]!r} is none of them)" if unknown else ""))
+        checked[seed] = tuple(row for row in rows if row in some)
+    return checked
 
 
 @dataclass(frozen=True)
@@ -263,7 +300,7 @@ def job_overrides(study: Study, seed: int, start: Starts, retry_failed: bool = F
 def jobs(study: Study, start: Starts, retry_failed: bool = False) -> list[Job]:
     """Every job of the study, seed by seed, rows in order (Hydra's job numbers within a seed)."""
     return [Job(row, seed, f"seed{seed}-{num}", (f"variant={row}", *job_overrides(study, seed, start, retry_failed)))
-            for seed in study.seeds for num, row in enumerate(study.rows)]
+            for seed in study.seeds for num, row in study.rows_of(seed)]
 
 
 def multirun_command(study: Study, seed: int, sweep_dir: Path, start: Starts,
@@ -276,6 +313,16 @@ def multirun_command(study: Study, seed: int, sweep_dir: Path, start: Starts,
     return [python, "-m", "fusionvo.train", "-m", f"hydra.sweep.dir={sweep_dir}",
             f"hydra.sweep.subdir=seed{seed}-${{hydra.job.num}}", f"variant={','.join(study.rows)}",
             *job_overrides(study, seed, start, retry_failed)]
+
+
+def seed_commands(study: Study, seed: int, sweep_dir: Path, start: Starts, retry_failed: bool = False,
+                  python: str = "python") -> list[list[str]]:
+    """The ``fusionvo.train`` runs of one seed: its multirun of every row (:func:`multirun_command`), or, for
+    a seed of ``study.seed_rows``, one single-job multirun per row it trains, each named as in a whole seed."""
+    if seed not in study.seed_rows:
+        return [multirun_command(study, seed, sweep_dir, start, retry_failed, python)]
+    return [[python, "-m", "fusionvo.train", "-m", f"hydra.sweep.dir={sweep_dir}", f"hydra.sweep.subdir={job.name}",
+             *job.overrides] for job in jobs(study, start, retry_failed) if job.seed == seed]
 
 
 def job_command(job: Job, run_dir: Path, python: str = "python", extra: Sequence[str] = ()) -> list[str]:
