@@ -372,3 +372,54 @@ def test_two_start_blocks_are_one_row_each_and_pair_within_their_start(tmp_path:
     found = {c.label: c for c in comparisons(table)}
     difference = found["mlf − rgb"].differences["t_rel"]
     assert difference.seeds == (0, 1, 2, 3) and difference.interval.mean == pytest.approx(-2.0)
+
+
+def test_per_frame_errors_print_one_digit_more_than_the_trajectory_metrics(tmp_path: Path) -> None:
+    """RPE t/r are a tenth the size of t_rel: at 2 digits a row 0.166 m and the bar 0.169 m would both be 0.17."""
+    data_root = tmp_path / "data"
+    for k, seq in enumerate(SEQS):
+        save_poses(data_root / "poses" / f"{seq}.txt", circle_trajectory(30, radius=50.0 + 10 * k))
+    sweep = tmp_path / "multirun"
+    for num, (fusion, seed, rpe_t) in enumerate((("rgb", 0, 0.1654), ("rgb", 1, 0.1662),
+                                                 ("mlf", 0, 0.1700), ("mlf", 1, 0.1702))):
+        test = {seq: {"ate_rmse": 10.0 + seed, "t_rel": 5.0 + seed, "r_rel": 2.0, "rpe_trans": rpe_t,
+                      "rpe_rot": 0.1234} for seq in (*SEQS, "average")}
+        make_job(sweep, num, fusion, seed, data_root, test=test)
+    make_report(sweep, quiet=True, plots=False)
+    markdown = (sweep / "report.md").read_text()
+    rgb = next(line for line in markdown.splitlines() if line.startswith("| rgb | 2 |")).replace("**", "")
+    assert "| 5.50 ± 0.71 |" in rgb and "| 0.166 ± 0.001 | 0.123 ± 0.000 |" in rgb
+    assert "| 0.166 [0.161, 0.171] |" in markdown  # its interval over the seeds
+    mlf_rgb = next(line for line in markdown.splitlines() if line.startswith("| mlf − rgb | 2 |"))
+    assert "| 0.00 [0.00, 0.00] n.d. |" in mlf_rgb and "| 0.004 [0.000, 0.008] |" in mlf_rgb  # d = 0.0046, 0.0040
+
+
+def test_each_row_is_held_against_straight_motion_on_every_metric(tmp_path: Path) -> None:
+    from fusionvo.report.straight import against_straight
+
+    data_root = tmp_path / "data"
+    for k, seq in enumerate(SEQS):
+        save_poses(data_root / "poses" / f"{seq}.txt", circle_trajectory(30, radius=50.0 + 10 * k))
+    sweep = tmp_path / "multirun"
+    bar = {"ate_rmse": 30.0, "t_rel": 27.5, "r_rel": 8.5, "rpe_trans": 0.169, "rpe_rot": 0.485}
+    jobs = (("rgb", 0, {"t_rel": 9.0, "rpe_trans": 0.165}), ("rgb", 1, {"t_rel": 40.0, "rpe_trans": 0.171}),
+            ("mlf", 0, {"rpe_rot": 0.5}), ("mlf", 1, {"rpe_rot": 0.49}))
+    for num, (fusion, seed, values) in enumerate(jobs):
+        average = {"ate_rmse": 10.0, "t_rel": 5.0, "r_rel": 2.0, "rpe_trans": 0.12, "rpe_rot": 0.1, **values}
+        job = make_job(sweep, num, fusion, seed, data_root, test={seq: average for seq in (*SEQS, "average")})
+        metrics = json.loads((job / "metrics.json").read_text())
+        metrics["baseline_straight"] = {seq: bar for seq in (*SEQS, "average")}
+        (job / "metrics.json").write_text(json.dumps(metrics))
+    rgb, mlf = against_straight(build_table(collect_runs(sweep)))
+    # rgb: t_rel 9 and 40 against 27.5, mean 24.5; RPE t 0.165 and 0.171 against 0.169, mean 0.168
+    assert (rgb.below["t_rel"], rgb.mean_below["t_rel"]) == (1, True)
+    assert (rgb.below["rpe_trans"], rgb.mean_below["rpe_trans"]) == (1, True)
+    assert rgb.below["ate_rmse"] == 2 and rgb.below_everywhere == 1 and rgb.beats_everywhere
+    # mlf: RPE r 0.5 and 0.49 against 0.485: no job and not the mean
+    assert (mlf.below["rpe_rot"], mlf.mean_below["rpe_rot"], mlf.below_everywhere) == (0, False, 0)
+    assert not mlf.beats_everywhere
+    make_report(sweep, quiet=True, plots=False)
+    markdown = (sweep / "report.md").read_text()
+    assert "| rgb | 2 | yes 2/2 | yes 1/2 | yes 2/2 | yes 1/2 | yes 2/2 | yes 1/2 |" in markdown
+    assert "| mlf | 2 | yes 2/2 | yes 2/2 | yes 2/2 | yes 2/2 | **no** 0/2 | **no** 0/2 |" in markdown
+    assert "1 of 2 rows are below on every metric." in markdown

@@ -106,10 +106,12 @@ def test_the_reproduction_compares_every_cell_at_the_reports_digits() -> None:
     heldout = {"test": {"average": {"t_rel": 20.0, "r_rel": 7.0, "ate_rmse": 30.0, "rpe_trans": 0.2, "rpe_rot": 0.1}}}
     found = cells(published, heldout)
     assert found["test/t_rel"] == 12.334 and found["heldout/ate_rmse"] == 30.0 and found["exchanged"] == pytest.approx(81.7)
-    moved = {**found, "test/t_rel": 12.326, "test/rpe_trans": 0.286}
+    moved = {**found, "test/t_rel": 12.326, "test/rpe_trans": 0.2763, "test/rpe_rot": 0.1786}
     rows = {row["cell"]: row for row in compare_cells(found, moved)}
     assert rows["test/t_rel"]["same_printed"] and not rows["test/t_rel"]["equal"]  # 12.33 both
-    assert not rows["test/rpe_trans"]["same_printed"]  # 0.28 against 0.29
+    # RPE prints one digit more than the trajectory metrics, as in the report
+    assert rows["test/rpe_trans"]["same_printed"] and rows["test/rpe_trans"]["digits"] == 3  # 0.276 both
+    assert not rows["test/rpe_rot"]["same_printed"]  # 0.178 against 0.179 (0.18 both at 2 digits)
     assert rows["heldout/rpe_rot"]["equal"] and len(rows) == 12
     assert start_digest("data/depth_start/cd4e8c6e21d63e779807/depth_start_866966fc4a53.ckpt") == "866966fc4a53"
     assert start_digest(None) is None

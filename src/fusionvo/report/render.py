@@ -15,7 +15,8 @@ from fusionvo.report.compare import (
     condition_table,
 )
 from fusionvo.report.sources import commits_line, cost_line, depth_start_line, machines_line
-from fusionvo.report.table import AVERAGE, RUN, Cell, ReportTable, Row
+from fusionvo.report.straight import against_straight, straight_markdown
+from fusionvo.report.table import AVERAGE, RUN, Cell, ReportTable, Row, metric_decimals
 
 METHODS = (
     "Intervals: 95 % Student-t intervals over seeds, mean ± t(0.975, n−1)·s/√n (s: sample std, ddof=1); "
@@ -51,7 +52,7 @@ def to_markdown(table: ReportTable, decimals: int = 2) -> str:
     for i, row in enumerate(table.rows):
         cells = []
         for column in table.columns:
-            text = format_cell(row.cells.get(column.key), decimals)
+            text = format_cell(row.cells.get(column.key), column.decimals(decimals))
             cells.append(f"**{text}**" if i in table.best.get(column.key, set()) else text)
         lines.append("| " + " | ".join([row.label, _n_text(row), *cells, row.status]) + " |")
     return "\n".join(lines) + "\n"
@@ -105,7 +106,7 @@ def print_table(table: ReportTable, title: str, decimals: int = 2) -> None:
     for i, row in enumerate(table.rows):
         cells = []
         for column in table.columns:
-            text = format_cell(row.cells.get(column.key), decimals)
+            text = format_cell(row.cells.get(column.key), column.decimals(decimals))
             cells.append(f"[bold green]{text}[/]" if i in table.best.get(column.key, set()) else text)
         status = escape(row.status) if row.kind != "failed" else f"[red]{escape(row.status)}[/]"
         rich_table.add_row(escape(row.label), _n_text(row), *cells, status)
@@ -136,7 +137,7 @@ def _markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str
 def intervals_markdown(table: ReportTable, decimals: int = 2) -> str:
     """The average columns of every variant as mean [95 % interval]."""
     columns = [c for c in table.columns if c.seq in (AVERAGE, RUN)]
-    rows = [[row.label, str(row.n), *[format_interval(row.cells.get(c.key), decimals) for c in columns]]
+    rows = [[row.label, str(row.n), *[format_interval(row.cells.get(c.key), c.decimals(decimals)) for c in columns]]
             for row in table.rows if row.kind == "variant"]
     return _markdown_table(["variant", "n", *[c.title for c in columns]], rows)
 
@@ -145,7 +146,7 @@ def _difference_text(comparison: Comparison, metric: str, decimals: int) -> str:
     found = comparison.differences.get(metric)
     if found is None:
         return "—"
-    text = format_interval(found.interval, decimals)
+    text = format_interval(found.interval, metric_decimals(metric, decimals))
     return text if found.distinguishable else f"{text} n.d."
 
 
@@ -197,7 +198,7 @@ def write_report(
         "Bold: lowest mean of the column among the variants. RMSE = ATE RMSE (m), t_rel in %, "
         "r_rel in deg/100 m, RPE per frame pair (m, deg); depth abs_rel of the depth net (median-scaled); "
         "exchanged % = exchanged share of the exchangeable channels, mean over CE layers and streams "
-        "(mlf only).\n",
+        f"(mlf only). {decimals} decimals; RPE and abs_rel {decimals + 1}.\n",
         depth_start_line(table),
         commits_line(table),
         machines_line(table),
@@ -220,8 +221,11 @@ def write_report(
                   "validated or tuned on (heldout.json); the tables above are the test sequences of the training "
                   "data.\n", to_markdown(heldout, decimals), intervals_markdown(heldout, decimals)]
         parts += ["### Paired differences (held-out)\n", differences_markdown(held, decimals)] if held else []
-    parts += study_sections(primary_table, primary_found, decimals,
-                            protocol="held-out average" if heldout is not None else "test average")
+    protocol = "held-out average" if heldout is not None else "test average"
+    parts += study_sections(primary_table, primary_found, decimals, protocol=protocol)
+    parts += straight_markdown(against_straight(primary_table), protocol)
+    if heldout is not None:
+        parts += straight_markdown(against_straight(table), "test average")
     conditions = conditions_markdown(table, max(decimals, 3))
     if conditions is not None:
         parts += ["## RPE by camera condition (test sequences)\n",

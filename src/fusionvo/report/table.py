@@ -29,6 +29,9 @@ AVERAGE_ONLY_METRICS: tuple[tuple[str, str], ...] = (("rpe_trans", "RPE t (m)"),
 RUN = "run"
 RUN_METRICS: tuple[tuple[str, str], ...] = (("abs_rel", "depth abs_rel"), ("exchanged", "exchanged %"))
 NOT_RANKED = frozenset({"exchanged"})  # no "lower is better" for these
+#: Metrics a tenth the size of the others (m and deg per frame pair, depth abs_rel): one more digit each,
+#: so a row against the straight-motion bar (RPE t 0.169 m) prints apart from it.
+FINE_METRICS = frozenset({"rpe_trans", "rpe_rot", "abs_rel"})
 BASELINE_LABEL = "straight (baseline)"
 
 
@@ -58,6 +61,15 @@ class Row:
         return [run.seed for run in self.runs]
 
 
+def metric_decimals(metric: str, decimals: int = 2) -> int:
+    """The digits ``metric`` prints with: ``decimals``, one more for :data:`FINE_METRICS`.
+
+    >>> metric_decimals("t_rel"), metric_decimals("rpe_trans")
+    (2, 3)
+    """
+    return decimals + 1 if metric in FINE_METRICS else decimals
+
+
 @dataclass
 class Column:
     """A table column: ``metric`` of test sequence ``seq`` (``"average"`` for the average)."""
@@ -68,6 +80,9 @@ class Column:
     @property
     def key(self) -> str:
         return f"{'avg' if self.seq == AVERAGE else self.seq}_{self.metric}"
+
+    def decimals(self, decimals: int = 2) -> int:
+        return metric_decimals(self.metric, decimals)
 
     @property
     def title(self) -> str:

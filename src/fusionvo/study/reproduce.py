@@ -23,10 +23,11 @@ from typing import Any
 
 from fusionvo.heldout import HELDOUT_FILE
 from fusionvo.metrics import ODOMETRY_KEYS
+from fusionvo.report.table import metric_decimals
 from fusionvo.study.spec import Study, job_command, job_overrides, jobs
 from fusionvo.utils.atomic import atomic_write_text
 
-#: The report's digits for every cell (report/render.py's default).
+#: The report's digits (report/render.py's default; one more for its fine metrics, RPE and abs_rel).
 DIGITS = 2
 _WEIGHTS_IN_NAME = re.compile(r"_([0-9a-f]{12})\.ckpt$")
 
@@ -56,9 +57,10 @@ def compare_cells(published: Mapping[str, float | None], reproduced: Mapping[str
     rows = []
     for key in published:
         a, b = published[key], reproduced.get(key)
-        printed = (None if a is None else f"{a:.{digits}f}", None if b is None else f"{b:.{digits}f}")
-        rows.append({"cell": key, "published": a, "reproduced": b, "same_printed": printed[0] == printed[1],
-                     "equal": a == b})
+        places = metric_decimals(key.rsplit("/", 1)[-1], digits)
+        printed = (None if a is None else f"{a:.{places}f}", None if b is None else f"{b:.{places}f}")
+        rows.append({"cell": key, "published": a, "reproduced": b, "digits": places,
+                     "same_printed": printed[0] == printed[1], "equal": a == b})
     return rows
 
 
@@ -125,7 +127,7 @@ def reproduce(study: Study, job_name: str, root: Path, results_dir: Path, code: 
     path = atomic_write_text(results_dir / "reproduction" / f"{job_name}.json",
                              json.dumps(_portable(record, root), indent=2) + "\n")
     print(f"[reproduce] {job_name}: {'every cell' if same else 'NOT every cell'} prints the same at "
-          f"{DIGITS} digits; written to {path}")
+          f"{DIGITS} digits ({DIGITS + 1} for RPE and abs_rel); written to {path}")
     return 0 if same else 1
 
 
@@ -140,11 +142,11 @@ def _portable(value: Any, root: Path) -> Any:
 
 
 def _print_rows(job_name: str, rows: list[dict[str, Any]]) -> None:
-    def text(value: float | None) -> str:
-        return "n/a" if value is None else f"{value:.{DIGITS}f}"
+    def text(value: float | None, digits: int) -> str:
+        return "n/a" if value is None else f"{value:.{digits}f}"
 
     width = max(len(row["cell"]) for row in rows)
     print(f"{'cell'.ljust(width)}  published  reproduced  same")
     for row in rows:
         mark = "exact" if row["equal"] else ("yes" if row["same_printed"] else "NO")
-        print(f"{row['cell'].ljust(width)}  {text(row['published']):>9}  {text(row['reproduced']):>10}  {mark}")
+        print(f"{row['cell'].ljust(width)}  {text(row['published'], row['digits']):>9}  {text(row['reproduced'], row['digits']):>10}  {mark}")
