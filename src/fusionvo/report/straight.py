@@ -45,19 +45,21 @@ def against_straight(table: ReportTable) -> list[AgainstStraight]:
     Example: a row of two jobs with t_rel 9 and 50 against a bar of 46.8 (both drives) gives
     ``below["t_rel"] == 1``, and its mean, 29.5, is below: ``mean_below["t_rel"]``.
     """
+    from fusionvo.report.compare import run_value
+
     baseline = next((row for row in table.rows if row.kind == "baseline"), None)
     found = []
     for row in (r for r in table.rows if r.kind == "variant"):
-        below, mean_below = {}, {}
+        per_run = [{m: _below(run_value(run, m), run.baseline.get(AVERAGE, {}).get(m)) for m, _ in STRAIGHT_METRICS}
+                   for run in row.runs]
+        mean_below = {}
         for metric, _ in STRAIGHT_METRICS:
             cell = row.cells.get(f"avg_{metric}")
             bar = baseline.cells.get(f"avg_{metric}") if baseline is not None else None
             mean_below[metric] = _below(cell.mean if cell else None, bar.mean if bar else None)
-            below[metric] = sum(_below(run.test.get(AVERAGE, {}).get(metric), run.baseline.get(AVERAGE, {}).get(metric))
-                                for run in row.runs)
-        everywhere = sum(all(_below(run.test.get(AVERAGE, {}).get(m), run.baseline.get(AVERAGE, {}).get(m))
-                             for m, _ in STRAIGHT_METRICS) for run in row.runs)
-        found.append(AgainstStraight(row.label, len(row.runs), below, mean_below, everywhere))
+        below = {m: sum(flags[m] for flags in per_run) for m, _ in STRAIGHT_METRICS}
+        found.append(AgainstStraight(row.label, len(row.runs), below, mean_below,
+                                     sum(all(flags.values()) for flags in per_run)))
     return found
 
 
@@ -66,13 +68,13 @@ def straight_markdown(rows: Sequence[AgainstStraight], protocol: str) -> list[st
     def cell(yes: bool, count: int, jobs: int) -> str:
         return f"{'yes' if yes else '**no**'} {count}/{jobs}"
 
-    lines = ["| variant | jobs | " + " | ".join(t for _, t in STRAIGHT_METRICS) + " | every metric |",
-             "|:---|---:|" + "---:|" * (len(STRAIGHT_METRICS) + 1)]
-    for r in rows:
-        cells = [cell(r.mean_below[m], r.below[m], r.jobs) for m, _ in STRAIGHT_METRICS]
-        lines.append(f"| {r.label} | {r.jobs} | " + " | ".join(cells) + " | "
-                     + cell(r.beats_everywhere, r.below_everywhere, r.jobs) + " |")
+    from fusionvo.report.render import _markdown_table  # render imports this module
+
+    header = ["variant", "jobs", *[t for _, t in STRAIGHT_METRICS], "every metric"]
+    table = _markdown_table(header, [[r.label, str(r.jobs), *[cell(r.mean_below[m], r.below[m], r.jobs)
+                                                              for m, _ in STRAIGHT_METRICS],
+                                      cell(r.beats_everywhere, r.below_everywhere, r.jobs)] for r in rows])
     beating = sum(r.beats_everywhere for r in rows)
-    return [f"## Against constant straight motion ({protocol})\n", "\n".join(lines) + "\n",
+    return [f"## Against constant straight motion ({protocol})\n", table,
             f"yes/no: whether the row's mean is below straight motion's on the same drives; k/n: its jobs "
             f"below their own straight-motion value. {beating} of {len(rows)} rows are below on every metric.\n"]
