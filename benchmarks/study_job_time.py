@@ -1,6 +1,6 @@
 """A controlled study job against a joint one: the same row and seed from the same start, one after the other.
 
-Both jobs are composed by the study itself (``fusionvo.study.spec.jobs``, ``study.design=controlled`` and
+Both jobs are composed by the study itself (``fusionvo.study.commands.jobs``, ``study.design=controlled`` and
 ``study.design=joint``), so each runs exactly what ``make study`` would, and they run back to back on one
 machine so that their ratio is free of the machine's speed. Each job's ``data_seconds`` (data checks, frame
 cache, the controlled design's disparity cache) and ``train_seconds`` (the optimiser steps and validations)
@@ -30,8 +30,9 @@ REPO = Path(__file__).resolve().parents[1]
 def job_command(design: str, row: str, seed: int, start: Path, run_dir: Path, steps: int | None) -> list[str]:
     """``python -m fusionvo.train`` of the study's job ``row``/``seed`` in ``design``, into ``run_dir``."""
     sys.path.insert(0, str(REPO / "src"))
-    from fusionvo.study.spec import job_command as study_job_command
-    from fusionvo.study.spec import jobs, load_study
+    from fusionvo.study.commands import job_command as study_job_command
+    from fusionvo.study.commands import jobs
+    from fusionvo.study.spec import load_study
 
     study, _, _ = load_study([f"study.design={design}", f"study.rows=[{row}]", f"study.seeds=[{seed}]",
                               "study.start.seeds=[0]"])

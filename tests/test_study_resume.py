@@ -209,7 +209,8 @@ def test_the_default_study_trains_what_its_yaml_says(tmp_path: Path) -> None:
 
 def test_what_the_study_sets_itself_is_one_error_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from fusionvo.study.__main__ import main
-    from fusionvo.study.spec import depth_start_overrides, load_study
+    from fusionvo.study.commands import depth_start_overrides
+    from fusionvo.study.spec import load_study
 
     for args, says in ((["--", "variant=mlf"], "give it as study.rows"), (["--", "seed=1"], "study.seeds"),
                        (["--", "model.depth_init=/a.ckpt"], "study.start"),

@@ -3,7 +3,8 @@
 ``conf/study/<name>.yaml`` holds what gives a study its meaning (experiment, shared start, frozen depth
 steps, pose start rule, rows, seeds, overrides, results name, commit); the modules:
 
-- :mod:`fusionvo.study.spec`: the study config (:class:`Study`, :class:`Options`) and its job list;
+- :mod:`fusionvo.study.spec`: the study config (:class:`Study`, :class:`Options`);
+- :mod:`fusionvo.study.commands`: its jobs and the ``fusionvo.train`` commands that train them;
 - :mod:`fusionvo.study.start`: the shared start, trained once and cached by fingerprint;
 - :mod:`fusionvo.study.checkout`: the code that trains it (this checkout, or a worktree of ``study.commit``);
 - :mod:`fusionvo.study.records`: job records copied to and from ``experiments/results/<name>/jobs/``;
@@ -16,16 +17,8 @@ that module fresh.
 
 from typing import Any
 
-from fusionvo.study.spec import (
-    Job,
-    Options,
-    Study,
-    compose_job,
-    jobs,
-    load_study,
-    multirun_command,
-    seed_commands,
-)
+from fusionvo.study.commands import Job, compose_job, jobs, multirun_command, seed_commands
+from fusionvo.study.spec import Options, Study, load_study
 
 _START_NAMES = ("CHECKPOINT_NAME", "FINGERPRINT_SECTIONS", "PRETRAIN_EXPERIMENT", "RECORD_NAME", "cached_depth_start",
                 "compose_pretrain_config", "depth_start_fingerprint", "depth_weights_digest", "ensure_depth_start",

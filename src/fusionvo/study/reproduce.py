@@ -24,7 +24,8 @@ from typing import Any
 from fusionvo.heldout import HELDOUT_FILE
 from fusionvo.metrics import ODOMETRY_KEYS
 from fusionvo.report.table import metric_decimals
-from fusionvo.study.spec import Study, job_command, job_overrides, jobs
+from fusionvo.study.commands import job_command, job_overrides, jobs
+from fusionvo.study.spec import Study
 from fusionvo.utils.atomic import atomic_write_text
 
 #: The report's digits (report/render.py's default; one more for its fine metrics, RPE and abs_rel).

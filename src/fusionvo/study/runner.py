@@ -2,7 +2,7 @@
 
 Steps: (0) the shared start (``study.start``): the cached pretraining of :mod:`fusionvo.study.start`, a
 given checkpoint, or none; (1) per seed ``python -m fusionvo.train -m ...`` into the sweep folder
-(:func:`fusionvo.study.spec.multirun_command`), each finished job's record copied to
+(:func:`fusionvo.study.commands.multirun_command`), each finished job's record copied to
 ``<results>/jobs/`` as it ends; (2) ``fusionvo.report`` of the sweep; (3) ``report.md``, ``report.csv``,
 ``plots/`` and ``study.json`` (the command, the study, the sweep folder relative to the checkout, the
 commit and code digest that trained it, the date) published to ``<results>/``.
@@ -27,6 +27,7 @@ from typing import Any
 
 from fusionvo.heldout import HELDOUT_FILE
 from fusionvo.study.checkout import WORKTREES, Code, checkout_root, study_code
+from fusionvo.study.commands import check_rows, depth_start_overrides, jobs, seed_commands
 from fusionvo.study.records import (
     archive_jobs,
     finished_jobs,
@@ -34,7 +35,7 @@ from fusionvo.study.records import (
     latest_sweep,
     restore_jobs,
 )
-from fusionvo.study.spec import Options, Study, check_rows, depth_start_overrides, jobs, seed_commands
+from fusionvo.study.spec import Options, Study
 from fusionvo.study.start import ensure_depth_start
 from fusionvo.utils.atomic import atomic_path, atomic_write_text
 
