@@ -18,8 +18,8 @@ path-valued strings. A key that only one side has (added since with a default, o
 The index has one row per finding. A finding is a block of ``- Finding:``, ``- Question:``, ``- Command:``,
 ``- Commit:`` lines in a results ``.md`` (under the heading it belongs to), with either ``- Records: <folder>``
 (its status is that of the run records below the folder) or ``- Settings: `<overrides>``` (the settings it
-was measured at: group choices such as ``experiment=synthetic_quick`` pick today's composition, every other
-``key=value`` is compared with it), or a fixed ``- Status:``. A generated study report
+was measured at: group choices such as ``experiment=synthetic_quick`` and ``seed=`` pick today's composition,
+every other ``key=value`` is compared with it), or a fixed ``- Status:``. A generated study report
 (``<name>/report.md`` beside ``study.json``) gets its row from ``study.json``, ``report.csv`` and its records.
 
 Resolvers a config names that this process does not have (e.g. ones a later code base dropped) resolve to a
@@ -342,7 +342,8 @@ def _cell(text: str) -> str:
 def settings_status(settings: str) -> str:
     """Compare ``key=value`` settings with today's composition of the group choices among them."""
     tokens = shlex.split(settings.strip().strip("`"))
-    groups = [t for t in tokens if (CONF / t.split("=", 1)[0].lstrip("+")).is_dir()]
+    # Group choices and the seed pick the run and are composed; every other key is compared with today's.
+    groups = [t for t in tokens if (CONF / t.split("=", 1)[0].lstrip("+")).is_dir() or t.startswith("seed=")]
     wanted = [t.split("=", 1) for t in tokens if t not in groups]
     try:
         today, gone, _ = compose_today(groups)
