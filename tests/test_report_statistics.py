@@ -20,7 +20,7 @@ from fusionvo.report import (
     stats,
     t_quantile,
 )
-from fusionvo.report.compare import collapse_table, is_collapsed, resolve_comparisons
+from fusionvo.report.compare import by_start, collapse_table, is_collapsed, resolve_comparisons
 from fusionvo.report.stats import bootstrap_median, holm, mean_interval, paired_difference, paired_t_p, t_sf
 
 T2 = 4.302652729911275  # t(0.975, df=2)
@@ -261,6 +261,23 @@ def test_primary_comparison_uncorrected_the_others_by_holm(three_seed_study: Pat
                                primary=("mlf", "mlf exchange=none", "t_rel"))
     assert other[0].comparison.label == "mlf − mlf exchange=none" and other[0].primary
     assert sum(t.p_holm is not None for t in other) == 5 + 1 - 1
+
+
+def test_the_primary_comparison_splits_by_start(three_seed_study: Path) -> None:
+    """mlf − rgb is −2, −3 at seeds 0, 1 (start aaa) and −1 at seed 2 (start bbb)."""
+    found = {c.label: c for c in comparisons(build_table(collect_runs(three_seed_study)))}
+    blocks = by_start(found["mlf − rgb"], "t_rel")
+    assert [(key, d.seeds, d.interval.n) for key, d in blocks] == [
+        ("depth_start_aaa.ckpt", (0, 1), 2), ("depth_start_bbb.ckpt", (2,), 1)]
+    assert blocks[0][1].interval.mean == pytest.approx(-2.5) and blocks[1][1].interval.mean == pytest.approx(-1.0)
+    assert blocks[0][1].interval.std == pytest.approx(math.sqrt(0.5))
+    assert by_start(found["mlf − rgb"], "no_such_metric") == []
+    make_report(three_seed_study, plots=False, quiet=True)
+    markdown = (three_seed_study / "report.md").read_text()
+    half = 12.706204736174698 * math.sqrt(0.5) / math.sqrt(2)
+    assert "### mlf − rgb by start" in markdown
+    assert f"| aaa | 0, 1 | 2 | -2.50 [{-2.5 - half:.2f}, {-2.5 + half:.2f}] | 0.71 |" in markdown
+    assert "| bbb | 2 | 1 | -1.00 (n=1) | — |" in markdown
 
 
 def _collapsing_study(root: Path) -> Path:

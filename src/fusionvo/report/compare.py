@@ -87,6 +87,25 @@ def compare_rows(variant: Row, reference: Row) -> Comparison:
     return Comparison(variant, reference, differences)
 
 
+def by_start(comparison: Comparison, metric: str) -> list[tuple[str, PairedDifference]]:
+    """``comparison``'s paired differences on ``metric`` split by the depth start of their seeds (the file name
+    of the reference runs' ``model.depth_init``), in the order of each start's first seed; [] without it.
+
+    Example: d = −2, −3 at seeds 0, 1 from ``depth_start_aaa.ckpt`` and −1 at seed 2 from
+    ``depth_start_bbb.ckpt`` give [("depth_start_aaa.ckpt", mean −2.5, n 2), ("depth_start_bbb.ckpt", −1, 1)].
+    """
+    found = comparison.differences.get(metric)
+    if found is None:
+        return []
+    start = {run.seed: _start_key(run.depth_init) or "—" for run in comparison.reference.runs}
+    blocks: dict[str, set[int]] = {}
+    for seed in found.seeds:
+        blocks.setdefault(start[seed], set()).add(seed)
+    return [(key, d) for key, seeds in blocks.items()
+            if (d := paired_difference(_by_seed(comparison.variant, metric, seeds),
+                                       _by_seed(comparison.reference, metric, seeds))) is not None]
+
+
 def comparisons(table: ReportTable) -> list[Comparison]:
     """Every variant row against the ``rgb`` row of the same other swept values, mlf against its ablation and
     each oracle row ``X gt-depth`` against ``X``."""

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from statistics import NormalDist
 
 from fusionvo.report import stats
@@ -22,6 +23,7 @@ from fusionvo.report.compare import (
     Collapses,
     Comparison,
     Resolution,
+    by_start,
     collapse_table,
     resolve_comparisons,
 )
@@ -175,6 +177,19 @@ def _multiplicity_part(resolved: Sequence[Resolution], primary: tuple[str, str, 
             f"their m = {m} p-values (family-wise error {ALPHA:g}); resolved: the p that applies < {ALPHA:g}.\n"]
 
 
+def _start_part(primary: Resolution, metric: str, title: str, decimals: int) -> list[str]:
+    """The primary comparison's pairs split by their shared start; nothing with a single start."""
+    blocks = by_start(primary.comparison, metric)
+    if len(blocks) < 2:
+        return []
+    rows = [[Path(key).stem.removeprefix("depth_start_"), ", ".join(map(str, d.seeds)), str(d.interval.n),
+             format_interval(d.interval, decimals), _number(d.interval.std, decimals)] for key, d in blocks]
+    header = ["start", "seeds", "pairs", f"{title} [95 %]", "SD"]
+    return [f"### {primary.comparison.label} by start\n", _markdown_table(header, rows),
+            "The pooled interval above counts the start as part of a seed's replicate; a start that shifts the "
+            "difference shows here as a gap between its rows.\n"]
+
+
 def _power_part(found: Sequence[Comparison], metric: str, title: str, half_width: float,
                 decimals: int, protocol: str) -> list[str]:
     rows = [[r.label, str(r.pairs), _number(r.mean, decimals), _number(r.sd, decimals),
@@ -211,6 +226,8 @@ def study_sections(table: ReportTable, found: Sequence[Comparison], decimals: in
     resolved = resolve_comparisons(found, primary)
     if resolved:
         parts += _multiplicity_part(resolved, primary, title, decimals, protocol)
+        if resolved[0].primary:
+            parts += _start_part(resolved[0], metric, title, decimals)
         parts += _power_part([r.comparison for r in resolved], metric, title, half_width, decimals, protocol)
     collapses = collapse_table(table, metric)
     if collapses:
