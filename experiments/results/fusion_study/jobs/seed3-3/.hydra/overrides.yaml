@@ -1,0 +1,10 @@
+- variant=late
+- experiment=fusion_study
+- seed=3
+- skip_completed=True
+- skip_failed=True
+- resume_interrupted=True
+- model.depth_init=data/depth_start/fafedf6ba1fc92e0cc49/depth_start_272b3b949f1b.ckpt
+- model.freeze_depth=True
+- model.pose_init=data/depth_start/fafedf6ba1fc92e0cc49/depth_start_272b3b949f1b.ckpt
+- model.pose_init_parts=trunks
