@@ -12,7 +12,8 @@ and :mod:`~fusionvo.report.compare` (pure: the table, the paired differences, RP
 """
 
 from fusionvo.report.cli import _positional_to_override, main, make_report
-from fusionvo.report.compare import comparisons, condition_table
+from fusionvo.report.compare import comparisons
+from fusionvo.report.conditions import condition_table
 from fusionvo.report.labels import PAPER_ORDER
 from fusionvo.report.records import JobRun, collect_runs, read_job
 from fusionvo.report.render import format_cell, to_markdown, write_csv, write_report

@@ -1,5 +1,5 @@
 """What a study resolves: paired differences between rows, the primary comparison and the Holm-adjusted
-others, the collapsed runs of each row, and the RPE per camera condition.
+others, and the collapsed runs of each row (the RPE per camera condition: :mod:`fusionvo.report.conditions`).
 
 Pure, like :mod:`fusionvo.report.table`: a :class:`ReportTable` in, comparisons out.
 """
@@ -17,10 +17,9 @@ from fusionvo.report.stats import (
     PairedDifference,
     bootstrap_median,
     holm,
-    mean_interval,
     paired_difference,
 )
-from fusionvo.report.table import BASELINE_LABEL, Cell, ReportTable, Row
+from fusionvo.report.table import Cell, ReportTable, Row
 
 REFERENCE = "rgb"
 # a row compared with its own ablation besides the reference
@@ -36,8 +35,6 @@ DIFFERENCE_METRICS: tuple[tuple[str, str], ...] = (
 # declared in advance: (variant row label, reference row label, metric); tested at ALPHA without correction
 PRIMARY: tuple[str, str, str] = ("mlf", "rgb", "t_rel")
 ALPHA = 0.05
-CONDITION_ORDER: tuple[str, ...] = ("normal", "overexposed", "low_light", "repetitive")
-CONDITION_METRICS: tuple[tuple[str, str], ...] = (("rpe_trans", "RPE t (m)"), ("rpe_rot", "RPE r (deg)"))
 
 
 @dataclass
@@ -220,43 +217,3 @@ def collapse_table(table: ReportTable, metric: str = "t_rel") -> list[Collapses]
         cell = row.cells.get(f"avg_{metric}") if row is not None else None
         found.append(Collapses(label, len(runs), collapsed, cell, bootstrap_median(values)))
     return found
-
-
-@dataclass
-class ConditionRow:
-    """One row of the condition table: ``cells[(metric, condition)]`` over the row's seeds.
-
-    ``n`` is ``None`` for the straight-motion row: a baseline computed from the ground truth has no seeds.
-    """
-
-    label: str
-    n: int | None
-    cells: dict[tuple[str, str], Cell]
-
-
-def _condition_cells(blocks: list[dict[str, dict[str, float]]]) -> dict[tuple[str, str], Cell]:
-    cells = {}
-    for metric, _ in CONDITION_METRICS:
-        for condition in CONDITION_ORDER:
-            values = [b[condition][metric] for b in blocks if metric in b.get(condition, {})]
-            if values:
-                cells[(metric, condition)] = mean_interval(values)
-    return cells
-
-
-def condition_table(table: ReportTable) -> tuple[list[str], list[ConditionRow]]:
-    """The conditions present and one row per variant (test average per condition), then straight motion."""
-    rows: list[ConditionRow] = []
-    baseline = None
-    for row in table.rows:
-        if row.kind != "variant":
-            continue
-        blocks = [run.conditions[AVERAGE] for run in row.runs if AVERAGE in run.conditions]
-        if blocks:
-            rows.append(ConditionRow(row.label, len(blocks), _condition_cells(blocks)))
-        baseline = baseline or next((r.baseline_conditions[AVERAGE] for r in row.runs
-                                     if AVERAGE in r.baseline_conditions), None)
-    if baseline is not None and rows:
-        rows.append(ConditionRow(BASELINE_LABEL, None, _condition_cells([baseline])))
-    present = [c for c in CONDITION_ORDER if any((m, c) in r.cells for r in rows for m, _ in CONDITION_METRICS)]
-    return present, rows

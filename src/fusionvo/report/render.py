@@ -7,13 +7,8 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-from fusionvo.report.compare import (
-    CONDITION_METRICS,
-    DIFFERENCE_METRICS,
-    Comparison,
-    comparisons,
-    condition_table,
-)
+from fusionvo.report.compare import DIFFERENCE_METRICS, Comparison, comparisons
+from fusionvo.report.conditions import CONDITION_METRICS, condition_table
 from fusionvo.report.sources import commits_line, cost_line, depth_start_line, machines_line
 from fusionvo.report.straight import against_straight, straight_markdown
 from fusionvo.report.table import AVERAGE, RUN, Cell, ReportTable, Row, metric_decimals
