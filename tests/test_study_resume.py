@@ -365,8 +365,11 @@ def test_report_only_publishes_the_report_and_what_the_jobs_hold(tmp_path: Path)
         publish(sweep, results, {})
     (results / "stale.txt").parent.mkdir(parents=True)
     (results / "stale.txt").write_text("from an older study")
+    (results / "reproduction").mkdir()
+    (results / "reproduction" / "seed0-0.json").write_text("{}")
     study, _, _ = load_study()
     assert run(study, Options(report_only=True, results_dir=str(results), root_dir=str(tmp_path))) == 0  # latest sweep
+    assert (results / "reproduction" / "seed0-0.json").read_text() == "{}"  # a record of the study, not its report
     published = json.loads((results / "study.json").read_text())
     assert published["sweep_dir"] == "logs/study/fusion_study/2026-01-01_00-00-00" and published["seeds"] == [0, 1]
     assert published["finished_jobs"] == ["seed0-0", "seed0-1", "seed1-2"] and published["report_only"]
@@ -376,6 +379,38 @@ def test_report_only_publishes_the_report_and_what_the_jobs_hold(tmp_path: Path)
     assert (results / "report.md").read_text() == (sweep / "report.md").read_text()
     assert not (results / "stale.txt").exists() and sorted(p.name for p in (results / "jobs").iterdir()) == \
         published["finished_jobs"]
+
+
+def test_a_resumed_study_reports_a_start_from_its_kept_record_once_the_cache_is_gone(tmp_path: Path) -> None:
+    """The start's depth_start.json is kept with the job records; on another checkout (no start cache)
+    the report still counts what the start cost."""
+    from fusionvo.study.records import STARTS_DIR, keep_start_record
+    from fusionvo.study.runner import run
+    from fusionvo.study.spec import Options, load_study
+
+    root, results = tmp_path / "checkout", tmp_path / "checkout" / "experiments" / "results" / "fusion_study"
+    cache = root / "data" / "depth_start" / "fp01"
+    cache.mkdir(parents=True)
+    (cache / "depth_start.json").write_text(json.dumps({"train_seconds": 3600.0, "checkpoint": str(cache / "x.ckpt"),
+                                                        "config": {"trainer": {"max_steps": 100}}}))
+    kept = keep_start_record(cache / "depth_start_abc.ckpt", results / STARTS_DIR, root)
+    assert kept == results / STARTS_DIR / "fp01.json" and json.loads(kept.read_text())["checkpoint"] == \
+        "data/depth_start/fp01/x.ckpt"
+    assert keep_start_record(tmp_path / "given.ckpt", results / STARTS_DIR) is None  # no record beside it
+    block = {"09": {"ate_rmse": 1.0, "t_rel": 2.0, "r_rel": 3.0, "rpe_trans": 0.1, "rpe_rot": 0.2}}
+    for num, fusion in enumerate(["rgb", "mlf"]):
+        (results / "jobs" / f"seed0-{num}").mkdir(parents=True)
+        (results / "jobs" / f"seed0-{num}" / "metrics.json").write_text(json.dumps(
+            {"fusion": fusion, "variant": fusion, "seed": 0, "status": "ok", "test": {**block, "average": block["09"]},
+             "train_seconds": 1800.0, "depth_init": "data/depth_start/fp01/depth_start_abc.ckpt"}))
+    shutil.rmtree(root / "data")  # a new checkout: the start cache is gone, its record is kept
+    sweep = root / "logs" / "study" / "fusion_study" / "2026-01-01_00-00-00"
+    study, _, _ = load_study()
+    assert run(study, Options(report_only=True, resume=True, sweep_dir=str(sweep), root_dir=str(root))) == 0
+    assert (sweep / STARTS_DIR / "fp01.json").is_file()
+    cost = next(line for line in (results / "report.md").read_text().splitlines() if line.startswith("Cost:"))
+    assert "2 jobs trained for 1.00 h" in cost and "1 depth start for 1.00 h" in cost, cost
+    assert "no depth_start.json" not in cost and (results / STARTS_DIR / "fp01.json").is_file()
     assert not [p for p in results.rglob(".*") if p.name != ".hydra"]  # every file renamed into place
 
 

@@ -197,7 +197,7 @@ def write_report(
         depth_start_line(table),
         commits_line(table),
         machines_line(table),
-        cost_line(table),
+        cost_line(table, out),
         to_markdown(table, decimals),
     ]
     if table.notes:

@@ -12,6 +12,8 @@ from fusionvo.report.table import ReportTable
 
 #: The record a study's start cache keeps beside each start checkpoint (fusionvo.study.start.RECORD_NAME).
 START_RECORD = "depth_start.json"
+#: Where a study keeps a copy of each start's record, as ``<fingerprint>.json`` (fusionvo.study.records.STARTS_DIR).
+START_COPIES = "starts"
 
 
 def _counted(items: Counter) -> str:
@@ -58,19 +60,22 @@ def depth_start_line(table: ReportTable) -> str:
     return f"Depth starts (model.depth_init): {'; '.join(named)}.\n"
 
 
-def start_costs(table: ReportTable) -> dict[str, JobCost | None]:
+def start_costs(table: ReportTable, records_dir: Path | None = None) -> dict[str, JobCost | None]:
     """The training cost of each depth start the variants name (``model.depth_init``), from the
-    ``depth_start.json`` beside its checkpoint (a study's start cache); None where that record is not here."""
+    ``depth_start.json`` beside its checkpoint (a study's start cache), else from the copy a study keeps
+    as ``records_dir/starts/<fingerprint>.json``; None where neither is here."""
     costs: dict[str, JobCost | None] = {}
     for run in (run for row in table.rows if row.kind == "variant" for run in row.runs if run.depth_init):
         if run.depth_init in costs:
             continue
         path = Path(run.depth_init)
         path = path if path.is_absolute() or run.launch_dir is None else run.launch_dir / path
+        found = [p for p in (path.parent / START_RECORD,
+                             *([records_dir / START_COPIES / f"{path.parent.name}.json"] if records_dir else ())) if p.is_file()]
         try:
-            record = json.loads((path.parent / START_RECORD).read_text())
+            record = json.loads(found[0].read_text())
             steps = record["config"]["trainer"]["max_steps"]
-        except (OSError, json.JSONDecodeError, KeyError, TypeError):
+        except (IndexError, OSError, json.JSONDecodeError, KeyError, TypeError):
             costs[run.depth_init] = None
             continue
         cores = run.cost.cores if run.cost is not None else 1  # a start trains on its study's machine
@@ -78,10 +83,10 @@ def start_costs(table: ReportTable) -> dict[str, JobCost | None]:
     return costs
 
 
-def cost_line(table: ReportTable) -> str:
+def cost_line(table: ReportTable, records_dir: Path | None = None) -> str:
     """What the study's training cost: the jobs' summed training and data-loading time (``train_seconds``
     + ``data_seconds``), that time times the CPU cores of each job's machine (CPU-hours), and the same for
-    the depth starts whose ``depth_start.json`` is found. A run resumed part-way counts its time before the
+    the depth starts whose ``depth_start.json`` is found (:func:`start_costs`). A run resumed part-way counts its time before the
     resume at the rate after it (an estimate, said so).
 
     Example: ``"Cost: 15 jobs trained for 2.50 h, 5.00 CPU-hours; 1 depth start for 1.75 h, 3.50 CPU-hours;
@@ -90,7 +95,7 @@ def cost_line(table: ReportTable) -> str:
     costs = [run.cost for row in table.rows if row.kind != "baseline" for run in row.runs if run.cost is not None]
     if not costs:
         return "Cost: not recorded (no job records its train_seconds).\n"
-    starts = start_costs(table)
+    starts = start_costs(table, records_dir)
     found = [cost for cost in starts.values() if cost is not None]
     estimated = sum(cost.estimated for cost in (*costs, *found))
 

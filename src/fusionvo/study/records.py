@@ -18,6 +18,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from fusionvo.study.start import RECORD_NAME
+
 # Enough for the report and for a resume elsewhere (the config hash re-roots paths below the checkout).
 JOB_RECORD_FILES = ("metrics.json", "heldout.json", "config.yaml", ".hydra/config.yaml", ".hydra/overrides.yaml",
                     ".hydra/hydra.yaml")
@@ -154,3 +156,31 @@ def jobs_starts_and_seeds(sweep_dir: Path) -> tuple[dict | None, list[int]]:
     named = sorted({r.get("depth_init") for r in records if r.get("depth_init")})
     seeds = sorted({r.get("seed") for r in records if isinstance(r.get("seed"), int)})
     return ({"source": "the jobs' model.depth_init", "checkpoints": named} if named else None), seeds
+
+
+#: Beside ``jobs/``: each start's ``depth_start.json`` as ``<fingerprint>.json``, so that what a start cost and
+#: tested at outlives its cache (``data/depth_start/``, not committed).
+STARTS_DIR = "starts"
+
+
+def keep_start_record(checkpoint: Path, into: Path, root: Path | None = None) -> Path | None:
+    """Copy the ``depth_start.json`` beside a cached start ``checkpoint`` to ``into/<fingerprint>.json``
+    (paths below ``root`` made relative); None where the checkpoint has no such record (a given start)."""
+    record = Path(checkpoint).parent / RECORD_NAME
+    if not record.is_file():
+        return None
+    target = into / f"{record.parent.name}.json"
+    target.parent.mkdir(parents=True, exist_ok=True)
+    target.write_bytes(portable_text(record, root))
+    return target
+
+
+def restore_start_records(results_starts: Path, sweep_dir: Path) -> list[str]:
+    """Copy the kept start records of ``results_starts`` into ``sweep_dir/starts/`` (where the report looks
+    for a start whose cache is not on this machine); returns the fingerprints copied."""
+    copied = []
+    for record in sorted(results_starts.glob("*.json")) if results_starts.is_dir() else ():
+        (sweep_dir / STARTS_DIR).mkdir(parents=True, exist_ok=True)
+        shutil.copy2(record, sweep_dir / STARTS_DIR / record.name)
+        copied.append(record.stem)
+    return copied

@@ -29,11 +29,14 @@ from fusionvo.heldout import HELDOUT_FILE
 from fusionvo.study.checkout import WORKTREES, Code, checkout_root, study_code
 from fusionvo.study.commands import check_rows, depth_start_overrides, jobs, seed_commands
 from fusionvo.study.records import (
+    STARTS_DIR,
     archive_jobs,
     finished_jobs,
     jobs_starts_and_seeds,
+    keep_start_record,
     latest_sweep,
     restore_jobs,
+    restore_start_records,
 )
 from fusionvo.study.spec import Options, Study
 from fusionvo.study.start import ensure_depth_start
@@ -41,6 +44,7 @@ from fusionvo.utils.atomic import atomic_path, atomic_write_text
 
 ARCHIVE_EVERY_SECONDS = 60
 START_PLACEHOLDER = "<depth start>"  # a dry run's start: its path is known once it is cached or trained
+KEPT_RECORDS = ("jobs", STARTS_DIR, "reproduction")  # what a new report of the study leaves in its folder
 START_RECORD_KEYS = ("checkpoint", "fingerprint", "depth_weights_sha256", "code_digest", "reused", "wall_seconds",
                      "test_depth")
 
@@ -166,7 +170,8 @@ def _copy_file(source: Path, target: Path) -> Path:
 def publish(sweep_dir: Path, results_dir: Path, provenance: dict) -> list[Path]:
     """Copy the report of ``sweep_dir`` (report.md, report.csv, plots/) into ``results_dir``, with study.json.
 
-    The previous report in ``results_dir`` is replaced (its ``jobs/`` stays), so the folder holds one study.
+    The previous report in ``results_dir`` is replaced (its ``jobs/``, ``starts/`` and ``reproduction/``
+    records stay), so the folder holds one study.
 
     Raises:
         FileNotFoundError: ``sweep_dir`` has no report.md (run ``fusionvo.report`` first).
@@ -177,7 +182,7 @@ def publish(sweep_dir: Path, results_dir: Path, provenance: dict) -> list[Path]:
         raise FileNotFoundError(f"{missing[0]} not found: run `python -m fusionvo.report {sweep_dir}` first")
     if results_dir.exists():
         for old in results_dir.iterdir():
-            if old.name != "jobs":
+            if old.name not in KEPT_RECORDS:
                 shutil.rmtree(old) if old.is_dir() else old.unlink()
     results_dir.mkdir(parents=True, exist_ok=True)
     written = [_copy_file(p, results_dir / p.name) for p in sources]
@@ -219,6 +224,7 @@ def run(study: Study, options: Options, command: Sequence[str] = (), config: str
     sweep_dir = sweep_dir or sweeps / stamp
     if options.resume:
         restored = restore_jobs(jobs_dir, sweep_dir)
+        restore_start_records(results_dir / STARTS_DIR, sweep_dir)
         print(f"[study] {len(restored)} finished job(s) restored from {jobs_dir}", flush=True)
     # the code is fixed before training: a long study may outlive the checkout's HEAD
     code = study_code(None if options.report_only else study.commit, under=root / WORKTREES)
@@ -256,6 +262,9 @@ def run(study: Study, options: Options, command: Sequence[str] = (), config: str
             start_seed = study.start_seed(seed)
             if start_seed not in starts:  # each start is trained (or found) when its first seed is due
                 starts[start_seed] = resolve_start(study, root, code, start_seed)
+                if starts[start_seed][0] is not None:  # what the start cost and tested at, kept with the jobs
+                    keep_start_record(starts[start_seed][0], results_dir / STARTS_DIR, root)
+                    keep_start_record(starts[start_seed][0], sweep_dir / STARTS_DIR, root)
             depth_init = starts[start_seed][0]
             for train_command in seed_commands(study, seed, sweep_dir, depth_init, options.retry_failed, python):
                 commands.append(train_command)
