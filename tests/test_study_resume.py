@@ -360,7 +360,8 @@ def test_report_only_publishes_the_report_and_what_the_jobs_hold(tmp_path: Path)
         (sweep / f"seed{seed}-{num}").mkdir(parents=True)
         (sweep / f"seed{seed}-{num}" / "metrics.json").write_text(json.dumps(
             {"fusion": fusion, "variant": fusion, "seed": seed, "status": "ok", "test": {**block, "average": block["09"]},
-             "depth_init": "/m/data/depth_start/fp/depth_start_abc.ckpt"}))
+             "depth_init": "/m/data/depth_start/fp/depth_start_abc.ckpt",
+             "provenance": {"commit": "b6c3f24", "code_digest": "c98dba6025285611"}}))
     with pytest.raises(FileNotFoundError, match="report.md not found"):
         publish(sweep, results, {})
     (results / "stale.txt").parent.mkdir(parents=True)
@@ -376,6 +377,7 @@ def test_report_only_publishes_the_report_and_what_the_jobs_hold(tmp_path: Path)
     assert published["depth_start"] == {"source": "the jobs' model.depth_init",
                                         "checkpoints": ["/m/data/depth_start/fp/depth_start_abc.ckpt"]}
     assert published["code_digest"] == code_digest(REPO) and published["config"] == "conf/study/default.yaml"
+    assert published["jobs_trained_by"] == {"commit": ["b6c3f24"], "code_digest": ["c98dba6025285611"]}
     assert (results / "report.md").read_text() == (sweep / "report.md").read_text()
     assert not (results / "stale.txt").exists() and sorted(p.name for p in (results / "jobs").iterdir()) == \
         published["finished_jobs"]

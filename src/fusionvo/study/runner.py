@@ -33,6 +33,7 @@ from fusionvo.study.records import (
     archive_jobs,
     finished_jobs,
     jobs_starts_and_seeds,
+    jobs_training_code,
     keep_start_record,
     latest_sweep,
     restore_jobs,
@@ -312,6 +313,7 @@ def run(study: Study, options: Options, command: Sequence[str] = (), config: str
         "pose_init": study.pose_init,
         "report_only": options.report_only,
         "finished_jobs": [job.name for job in finished_jobs(sweep_dir)],
+        "jobs_trained_by": jobs_training_code(sweep_dir),  # commit and code_digest above: the code of this report
     }
     written = publish(sweep_dir, results_dir, portable(provenance, root))
     print(f"[study] published {len(written)} files to {results_dir}")
