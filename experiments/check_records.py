@@ -387,9 +387,15 @@ def study_row(report: Path, cache: dict[Path, dict[str, Any]]) -> str:
         if straight:
             finding += (f" (straight motion {float(straight['avg_t_rel']):.2f} %, "
                         f"{float(straight['avg_rpe_trans']):.3f} m)")
-    commit, date = str(study.get("commit") or "")[:7], str(study.get("date") or "")[:10]
+    if (study.get("test") or {}).get("heldout"):
+        finding += "; the held-out drives (the primary protocol) in the report"
+    commit, date = f"`{str(study.get('commit') or '')[:7]}`", str(study.get("date") or "")[:10]
+    trained = (study.get("jobs_trained_by") or {}).get("commit") or []
+    if trained and trained != [study.get("commit")]:  # a report made later than its jobs (report_only)
+        commit = f"jobs {', '.join(f'`{c[:7]}`' for c in trained)}; report {commit}"
+    command_text = study.get("command") or shlex.join(command)
     rel = report.relative_to(RESULTS).as_posix()
-    return (f"| [{rel}]({rel}) | {_cell(finding)} | `{shlex.join(command)}` | `{commit}` ({date}) | "
+    return (f"| [{rel}]({rel}) | {_cell(finding)} | `{command_text}` | {commit} ({date}) | "
             f"{_cell(folder_status(folder, cache))} |")
 
 

@@ -1,8 +1,8 @@
-# The fusion study (the paper's Table I on the synthetic set): ten rows trained from one shared start.
+# The fusion study (the paper's Table I on the synthetic set): ten rows trained from shared starts.
 # Every key is part of what the study means; study.json records them all.
 #   python -m fusionvo.study study.seeds=[0,1,2]
 
-# Results in experiments/results/<name>/ (report, study.json, jobs/); sweeps in logs/study/<name>/.
+# Results in experiments/results/<name>/ (report, study.json, jobs/, starts/); sweeps in logs/study/<name>/.
 name: fusion_study
 # What every job runs: python -m fusionvo.train -m experiment=<experiment> variant=<row> seed=<seed>.
 experiment: fusion_study
