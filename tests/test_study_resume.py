@@ -458,3 +458,23 @@ def test_a_study_commit_trains_from_a_worktree_of_it(tmp_path: Path) -> None:
     (cached / "depth_start.json").write_text(json.dumps({"fingerprint": fingerprint}))
     ckpt, record = resolve_start(study, root, code)
     assert ckpt.parent == cached and ckpt.name.startswith("depth_start_") and record["reused"]
+
+
+def test_each_job_is_handed_on_as_soon_as_it_is_archived_while_its_multirun_goes_on(tmp_path: Path) -> None:
+    """The study's held-out test of a job runs when the job ends, not when its seed does: a study stopped
+    between two jobs keeps the first one's test."""
+    from fusionvo.study.runner import run_archiving
+
+    sweep, jobs = tmp_path / "sweep", tmp_path / "jobs"
+    script = ("import json, pathlib, sys, time\n"
+              "for name in ('seed0-0', 'seed0-1'):\n"
+              "    job = pathlib.Path(sys.argv[1]) / name\n"
+              "    job.mkdir(parents=True)\n"
+              "    (job / 'metrics.json').write_text(json.dumps({'status': 'ok'}))\n"
+              "    time.sleep(1.5)\n")
+    seen: list[tuple[list[str], bool]] = []
+    running = lambda: not (sweep / "seed0-1").exists()  # noqa: E731  (the second job not started yet)
+    assert run_archiving([sys.executable, "-c", script, str(sweep)], sweep, jobs, tmp_path,
+                         on_kept=lambda names: seen.append((names, running())), every=0.2) == 0
+    assert seen == [(["seed0-0"], True), (["seed0-1"], False)]
+    assert sorted(p.name for p in jobs.iterdir()) == ["seed0-0", "seed0-1"]

@@ -3,7 +3,7 @@
 Steps: (0) the shared start (``study.start``): the cached pretraining of :mod:`fusionvo.study.start`, a
 given checkpoint, or none; (1) per seed ``python -m fusionvo.train -m ...`` into the sweep folder
 (:func:`fusionvo.study.commands.multirun_command`), each finished job's record copied to
-``<results>/jobs/`` as it ends; (2) ``fusionvo.report`` of the sweep; (3) ``report.md``, ``report.csv``,
+``<results>/jobs/`` as it ends, with its held-out test (``study.test.heldout``); (2) ``fusionvo.report`` of the sweep; (3) ``report.md``, ``report.csv``,
 ``plots/`` and ``study.json`` (the command, the study, the sweep folder relative to the checkout, the
 commit and code digest that trained it, the date) published to ``<results>/``.
 
@@ -21,7 +21,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -106,16 +106,24 @@ def resolve_start(study: Study, root: Path, code: Code, start_seed: int | None =
 
 
 def run_archiving(command: Sequence[str], sweep_dir: Path, jobs_dir: Path, cwd: Path,
-                  env: dict[str, str] | None = None) -> int:
-    """Run ``command`` and archive each job of ``sweep_dir`` as it finishes (a study stopped part-way keeps them)."""
+                  env: dict[str, str] | None = None, on_kept: Callable[[list[str]], Any] | None = None,
+                  every: float = ARCHIVE_EVERY_SECONDS) -> int:
+    """Run ``command`` and archive each job of ``sweep_dir`` as it finishes (a study stopped part-way keeps them).
+
+    ``on_kept(names)``: called with the jobs archived at each look (every ``every`` s) while ``command`` goes on,
+    e.g. their held-out tests, so a job's record never waits for the rest of its multirun.
+    """
     proc = subprocess.Popen(list(command), cwd=cwd, env=env)
     while True:
         try:
-            returncode = proc.wait(timeout=ARCHIVE_EVERY_SECONDS)
+            returncode = proc.wait(timeout=every)
         except subprocess.TimeoutExpired:
             returncode = None
-        for job in archive_jobs(sweep_dir, jobs_dir, cwd):
+        kept = archive_jobs(sweep_dir, jobs_dir, cwd)
+        for job in kept:
             print(f"[study] job record kept: {jobs_dir / job}", flush=True)
+        if kept and on_kept is not None:
+            on_kept(kept)
         if returncode is not None:
             return returncode
 
@@ -254,6 +262,19 @@ def run(study: Study, options: Options, command: Sequence[str] = (), config: str
         return reproduce(study, str(options.reproduce), root, results_dir, code, resolve_start, python)
     commands: list[list[str]] | None = None
     starts: dict[int, tuple[Path | None, dict | None]] = {}
+
+    def heldout_now(seed: int) -> Callable[[list[str]], Any] | None:
+        """The held-out test of each job of ``seed`` as soon as it is archived (beside the next job's training):
+        a study stopped before its seed ends keeps the tests of the jobs it finished."""
+        if not study.test_heldout:
+            return None
+
+        def test(_: list[str]) -> None:
+            if test_heldout(sweep_dir, f"seed{seed}-", study.test_heldout, root, env, python,
+                            study.test_heldout_overrides, retry_here=code.worktree):
+                archive_jobs(sweep_dir, jobs_dir, root)
+        return test
+
     if options.report_only:  # nothing resolved or trained here: say what the jobs themselves hold
         depth_start, seeds = jobs_starts_and_seeds(sweep_dir)
     else:
@@ -270,7 +291,7 @@ def run(study: Study, options: Options, command: Sequence[str] = (), config: str
             for train_command in seed_commands(study, seed, sweep_dir, depth_init, options.retry_failed, python):
                 commands.append(train_command)
                 print(f"[study] training: {' '.join(train_command)}", flush=True)
-                returncode = run_archiving(train_command, sweep_dir, jobs_dir, root, env)
+                returncode = run_archiving(train_command, sweep_dir, jobs_dir, root, env, heldout_now(seed))
                 # a failed job is recorded in its metrics.json and the sweep goes on (exit 1 at its end);
                 # a non-zero exit without any job record means the sweep itself could not run.
                 if returncode != 0 and not any(sweep_dir.glob("*/metrics.json")):
