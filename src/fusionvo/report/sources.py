@@ -70,8 +70,8 @@ def start_costs(table: ReportTable, records_dir: Path | None = None) -> dict[str
             continue
         path = Path(run.depth_init)
         path = path if path.is_absolute() or run.launch_dir is None else run.launch_dir / path
-        found = [p for p in (path.parent / START_RECORD,
-                             *([records_dir / START_COPIES / f"{path.parent.name}.json"] if records_dir else ())) if p.is_file()]
+        kept = [records_dir / START_COPIES / f"{path.parent.name}.json"] if records_dir else []
+        found = [p for p in (path.parent / START_RECORD, *kept) if p.is_file()]
         try:
             record = json.loads(found[0].read_text())
             steps = record["config"]["trainer"]["max_steps"]
@@ -86,8 +86,8 @@ def start_costs(table: ReportTable, records_dir: Path | None = None) -> dict[str
 def cost_line(table: ReportTable, records_dir: Path | None = None) -> str:
     """What the study's training cost: the jobs' summed training and data-loading time (``train_seconds``
     + ``data_seconds``), that time times the CPU cores of each job's machine (CPU-hours), and the same for
-    the depth starts whose ``depth_start.json`` is found (:func:`start_costs`). A run resumed part-way counts its time before the
-    resume at the rate after it (an estimate, said so).
+    the depth starts whose ``depth_start.json`` is found (:func:`start_costs`). A run resumed part-way
+    counts its time before the resume at the rate after it (an estimate, said so).
 
     Example: ``"Cost: 15 jobs trained for 2.50 h, 5.00 CPU-hours; 1 depth start for 1.75 h, 3.50 CPU-hours;
     in all 4.25 h, 8.50 CPU-hours (not counted: the held-out tests)."``

@@ -161,8 +161,10 @@ def jobs_starts_and_seeds(sweep_dir: Path) -> tuple[dict | None, list[int]]:
 def jobs_training_code(sweep_dir: Path) -> dict[str, list[str]]:
     """The commits and code digests (``provenance`` of metrics.json) the finished jobs of ``sweep_dir`` trained
     with: a published study has one code digest, whatever code made its report."""
-    provenance = [json.loads((job / "metrics.json").read_text()).get("provenance") or {} for job in finished_jobs(sweep_dir)]
-    return {key: sorted({p[key] for p in provenance if isinstance(p.get(key), str)}) for key in ("commit", "code_digest")}
+    provenance = [json.loads((job / "metrics.json").read_text()).get("provenance") or {}
+                  for job in finished_jobs(sweep_dir)]
+    return {key: sorted({p[key] for p in provenance if isinstance(p.get(key), str)})
+            for key in ("commit", "code_digest")}
 
 
 #: Beside ``jobs/``: each start's ``depth_start.json`` as ``<fingerprint>.json``, so that what a start cost and

@@ -3,9 +3,10 @@
 Steps: (0) the shared start (``study.start``): the cached pretraining of :mod:`fusionvo.study.start`, a
 given checkpoint, or none; (1) per seed ``python -m fusionvo.train -m ...`` into the sweep folder
 (:func:`fusionvo.study.commands.multirun_command`), each finished job's record copied to
-``<results>/jobs/`` as it ends, with its held-out test (``study.test.heldout``); (2) ``fusionvo.report`` of the sweep; (3) ``report.md``, ``report.csv``,
-``plots/`` and ``study.json`` (the command, the study, the sweep folder relative to the checkout, the
-commit and code digest that trained it, the date) published to ``<results>/``.
+``<results>/jobs/`` as it ends, with its held-out test (``study.test.heldout``); (2) ``fusionvo.report``
+of the sweep; (3) ``report.md``, ``report.csv``, ``plots/`` and ``study.json`` (the command, the study,
+the sweep folder relative to the checkout, the commit and code digest of the report and of the jobs, the
+date) published to ``<results>/``.
 
 Every job runs with ``skip_completed=true`` and ``resume_interrupted=true``: a study run again on its
 sweep folder keeps each finished job of the same config hash, and the job (or start) that was in flight
