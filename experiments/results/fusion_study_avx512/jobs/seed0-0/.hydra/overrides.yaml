@@ -1,0 +1,10 @@
+- variant=rgb
+- experiment=fusion_study
+- seed=0
+- skip_completed=True
+- skip_failed=True
+- resume_interrupted=True
+- model.depth_init=data/depth_start/c46d9378ad2bc517c60e/depth_start_2018bcd2f507.ckpt
+- model.freeze_depth=True
+- model.pose_init=data/depth_start/c46d9378ad2bc517c60e/depth_start_2018bcd2f507.ckpt
+- model.pose_init_parts=trunks
