@@ -395,6 +395,9 @@ def test_a_resumed_study_reports_a_start_from_its_kept_record_once_the_cache_is_
     cache.mkdir(parents=True)
     (cache / "depth_start.json").write_text(json.dumps({"train_seconds": 3600.0, "checkpoint": str(cache / "x.ckpt"),
                                                         "config": {"trainer": {"max_steps": 100}}}))
+    from fusionvo.report.sources import START_COPIES
+
+    assert START_COPIES == STARTS_DIR  # where the report looks for what the study keeps
     kept = keep_start_record(cache / "depth_start_abc.ckpt", results / STARTS_DIR, root)
     assert kept == results / STARTS_DIR / "fp01.json" and json.loads(kept.read_text())["checkpoint"] == \
         "data/depth_start/fp01/x.ckpt"
@@ -466,15 +469,22 @@ def test_each_job_is_handed_on_as_soon_as_it_is_archived_while_its_multirun_goes
     from fusionvo.study.runner import run_archiving
 
     sweep, jobs = tmp_path / "sweep", tmp_path / "jobs"
+    go = tmp_path / "go"  # the second job starts only once the first one has been handed on
     script = ("import json, pathlib, sys, time\n"
               "for name in ('seed0-0', 'seed0-1'):\n"
               "    job = pathlib.Path(sys.argv[1]) / name\n"
               "    job.mkdir(parents=True)\n"
               "    (job / 'metrics.json').write_text(json.dumps({'status': 'ok'}))\n"
-              "    time.sleep(1.5)\n")
+              "    deadline = time.monotonic() + 60\n"
+              "    while name == 'seed0-0' and not pathlib.Path(sys.argv[2]).exists() and time.monotonic() < deadline:\n"
+              "        time.sleep(0.05)\n")
     seen: list[tuple[list[str], bool]] = []
-    running = lambda: not (sweep / "seed0-1").exists()  # noqa: E731  (the second job not started yet)
-    assert run_archiving([sys.executable, "-c", script, str(sweep)], sweep, jobs, tmp_path,
-                         on_kept=lambda names: seen.append((names, running())), every=0.2) == 0
+
+    def on_kept(names: list[str]) -> None:
+        seen.append((names, not (sweep / "seed0-1").exists()))  # True: handed on while the multirun goes on
+        go.touch()
+
+    assert run_archiving([sys.executable, "-c", script, str(sweep), str(go)], sweep, jobs, tmp_path,
+                         on_kept=on_kept, every=0.2) == 0
     assert seen == [(["seed0-0"], True), (["seed0-1"], False)]
     assert sorted(p.name for p in jobs.iterdir()) == ["seed0-0", "seed0-1"]

@@ -234,7 +234,6 @@ def run(study: Study, options: Options, command: Sequence[str] = (), config: str
     sweep_dir = sweep_dir or sweeps / stamp
     if options.resume:
         restored = restore_jobs(jobs_dir, sweep_dir)
-        restore_start_records(results_dir / STARTS_DIR, sweep_dir)
         print(f"[study] {len(restored)} finished job(s) restored from {jobs_dir}", flush=True)
     # the code is fixed before training: a long study may outlive the checkout's HEAD
     code = study_code(None if options.report_only else study.commit, under=root / WORKTREES)
@@ -287,7 +286,6 @@ def run(study: Study, options: Options, command: Sequence[str] = (), config: str
                 starts[start_seed] = resolve_start(study, root, code, start_seed)
                 if starts[start_seed][0] is not None:  # what the start cost and tested at, kept with the jobs
                     keep_start_record(starts[start_seed][0], results_dir / STARTS_DIR, root)
-                    keep_start_record(starts[start_seed][0], sweep_dir / STARTS_DIR, root)
             depth_init = starts[start_seed][0]
             for train_command in seed_commands(study, seed, sweep_dir, depth_init, options.retry_failed, python):
                 commands.append(train_command)
@@ -313,6 +311,7 @@ def run(study: Study, options: Options, command: Sequence[str] = (), config: str
     from fusionvo.report import make_report
 
     archive_jobs(sweep_dir, jobs_dir, root)
+    restore_start_records(results_dir / STARTS_DIR, sweep_dir)  # the report counts a start from its kept record
     make_report(sweep_dir)
     provenance = {
         "name": study.name,
